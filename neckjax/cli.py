@@ -14,6 +14,7 @@ import sys
 #: command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("neckjax.commands.simulate", "simulate one head-neck response to a T1 pulse"),
+    "fit": ("neckjax.commands.fit", "fit stiffness, damping and lengths to experimental corridors"),
     "frustum": ("neckjax.commands.frustum", "crush a foam-filled frustum absorber (thesis ch. 7)"),
     "data": ("neckjax.commands.data", "list, fetch and describe the public experimental datasets"),
     "rate": ("neckjax.commands.rate", "rate a model against an experiment's corridors (ISO/TS 18571)"),

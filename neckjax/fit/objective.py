@@ -1,0 +1,270 @@
+"""Fit objectives: residual vectors from experiments (dynamic) or moment-angle curves (static).
+
+**Dynamic** (:class:`DynamicProblem`): each experiment's T1 input is simulated with the candidate
+parameters, saved on a uniform grid ``t_k = k·dt`` from 0 to the end of its window, and every target
+channel gives the SD-normalised corridor residuals
+
+    r_k = √w · (y_model(t_k) − ȳ(t_k)) / max(s(t_k), s_floor),    t_k in the channel's window
+
+with ȳ the corridor centre (experimental mean), s its half-width (1 SD for mean ± SD corridors,
+half the polygon width for digitised corridors), ``s_floor = sd_floor · max s`` (keeps the near-zero
+SD at t = 0 from dominating) and w the channel weight. The optional rating term is
+``Σ w (1 − soft ISO/TS 18571)`` per channel (:func:`neckjax.rating.soft_iso18571`); it is not a sum
+of squares, so LM cannot use it.
+
+**Static** (:class:`StaticProblem`, ``fits/fsu_static.toml``): the Camacho law inverted,
+``φ°(M) = ln(1 + M/A) / B`` per joint, summed over the joints of a multi-level specimen (O-C2 =
+C0-C1 + C1-C2 in series), against the measured rotation at each measured moment, normalised by the
+half-width of the upper/lower corridor.
+
+Both give ``residuals(z)`` (data residuals followed by prior residuals), jit-able; the dynamic
+problem's Jacobian is computed in forward mode (diffrax ``ForwardMode``) through a ``custom_jvp``, so
+one Jacobian costs one batched forward solve and Gauss-Newton/LM/BFGS reuse it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from neckjax.fit.parameters import ParameterMap
+
+__all__ = ["Target", "DynamicProblem", "StaticProblem", "forward_jacobian"]
+
+DEG = math.pi / 180.0
+BAD_RESIDUAL = 1e3  #: residual assigned to every point of a failed solve (rejects the step)
+
+
+def forward_jacobian(f):
+    """``f`` with a custom JVP that evaluates the full Jacobian by ``jax.jacfwd`` once.
+
+    Linearising the wrapped function (optimistix' Gauss-Newton family) then computes the Jacobian in
+    the primal pass, and each later Jacobian-vector product is a matrix product instead of a new
+    forward solve; reverse mode (BFGS, optax) transposes the same matrix.
+    """
+
+    @jax.custom_jvp
+    def g(z):
+        return f(z)
+
+    @g.defjvp
+    def g_jvp(primals, tangents):
+        (z,), (dz,) = primals, tangents
+        J, r = jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
+        return r, J @ dz
+
+    return g
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """One channel of one experiment on the residual grid."""
+
+    experiment: str
+    channel: str
+    response: str
+    index: int | None
+    idx: np.ndarray  #: indices into the experiment's save grid
+    t: np.ndarray  #: [s]
+    mean: np.ndarray  #: [SI]
+    scale: np.ndarray  #: normalising half-width [SI], floored
+    weight: float
+    unit: str = ""
+    plot_scale: float = 1.0
+    plot_unit: str = ""
+
+    def model_values(self, response):
+        y = getattr(response, self.response)
+        if self.index is not None:
+            y = y[:, self.index]
+        return y[self.idx]
+
+
+def make_targets(exp, channels: dict[str, float], *, dt: float, window, sd_floor: float):
+    """Save grid ``ts`` [s] and the Targets of ``exp`` for the weighted ``channels``."""
+    t0, t1 = window
+    ts = np.arange(int(math.floor(t1 / dt + 1e-9)) + 1) * dt
+    targets = []
+    for name, w in channels.items():
+        ch = exp.channel(name)
+        c = ch.corridor
+        lo, hi = max(t0, c.t[0]), min(t1, c.t[-1])
+        idx = np.flatnonzero((ts >= lo - 1e-12) & (ts <= hi + 1e-12))
+        if idx.size < 3:
+            raise ValueError(f"experiment {exp.name!r} channel {name!r}: fewer than 3 residual "
+                             f"points in the window [{lo:g}, {hi:g}] s at dt = {dt:g} s")
+        t = ts[idx]
+        mean = np.interp(t, c.t, c.mid)
+        half = 0.5 * np.interp(t, c.t, c.upper - c.lower)
+        floor = sd_floor * float(np.max(half)) if np.max(half) > 0 else 1.0
+        scale = np.maximum(half, floor)
+        targets.append(Target(exp.name, name, ch.response, ch.index, idx, t, mean, scale,
+                              float(w), ch.unit, ch.plot_scale, ch.plot_unit))
+    return ts, targets
+
+
+@dataclasses.dataclass
+class FitExperiment:
+    """An experiment prepared for fitting: its pulse, save grid and targets."""
+
+    experiment: object  #: neckjax.experiments.Experiment
+    ts: np.ndarray
+    targets: list[Target]
+
+
+class DynamicProblem:
+    """Residuals of simulated experiments against their corridors (see the module docstring)."""
+
+    kind = "dynamic"
+
+    def __init__(self, pmap: ParameterMap, experiments: list[FitExperiment], *, model="1dof",
+                 law="camacho", limits="smooth", gravity=False, rtol=1e-5, atol=1e-7,
+                 max_steps=16384, loss="corridor", rating_weight=1.0):
+        self.pmap = pmap
+        self.experiments = experiments
+        self.options = dict(model=model, law=law, limits=limits, gravity=bool(gravity),
+                            rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
+        self.loss = loss
+        self.rating_weight = float(rating_weight)
+        self.n_data = sum(t.idx.size for e in experiments for t in e.targets)
+        self.targets = [t for e in experiments for t in e.targets]
+        self._counts = {"simulations": 0, "jacobians": 0}
+        self._jac_residuals = forward_jacobian(self._data_residuals)
+
+    # ---- simulation -------------------------------------------------------------------------
+    def simulate(self, params, fe: FitExperiment, *, adjoint=None, throw=False, ts=None):
+        import diffrax
+
+        import neckjax
+
+        return neckjax.simulate(
+            params, fe.experiment.pulse, ts=fe.ts if ts is None else ts,
+            adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw,
+            **self.options)
+
+    def _data_residuals(self, z):
+        params = self.pmap.params(z)
+        parts = []
+        for fe in self.experiments:
+            r = self.simulate(params, fe)
+            for tg in fe.targets:
+                y = tg.model_values(r)
+                res = math.sqrt(tg.weight) * (y - tg.mean) / tg.scale
+                parts.append(jnp.where(r.ok & jnp.all(jnp.isfinite(res)), res, BAD_RESIDUAL))
+        return jnp.concatenate(parts)
+
+    def residuals(self, z):
+        """Data residuals (forward-mode Jacobian) followed by the prior residuals."""
+        return jnp.concatenate([self._jac_residuals(z), self.pmap.prior_residuals(z)])
+
+    def rating_loss(self, z):
+        """Σ_channels w·(1 − soft ISO/TS 18571) (differentiable surrogate)."""
+        from neckjax.rating import soft_iso18571
+
+        params = self.pmap.params(z)
+        total = 0.0
+        for fe in self.experiments:
+            r = self.simulate(params, fe)
+            for tg in fe.targets:
+                total = total + tg.weight * (1.0 - soft_iso18571(jnp.asarray(tg.mean),
+                                                                  tg.model_values(r)))
+        return self.rating_weight * total
+
+    def loss_fn(self, z):
+        """Scalar objective: ½ Σ r² (corridor), the rating term, or both."""
+        out = 0.0
+        if self.loss in ("corridor", "both"):
+            out = out + 0.5 * jnp.sum(self.residuals(z) ** 2)
+        else:
+            out = out + 0.5 * jnp.sum(self.pmap.prior_residuals(z) ** 2)
+        if self.loss in ("rating", "both"):
+            out = out + self.rating_loss(z)
+        return out
+
+    @property
+    def least_squares(self) -> bool:
+        return self.loss == "corridor"
+
+    # ---- evaluation for reports -------------------------------------------------------------
+    def responses(self, z, *, dt_save: float = 5e-4):
+        """Dense Responses (``dt_save``) of every experiment, for plots and ISO ratings."""
+        import diffrax
+
+        params = self.pmap.params(jnp.asarray(z, float))
+        out = []
+        for fe in self.experiments:
+            t1 = fe.experiment.window[1]
+            ts = np.arange(int(round(t1 / dt_save)) + 1) * dt_save
+            out.append(self.simulate(params, fe, ts=ts[ts <= t1 + 1e-12],
+                                     adjoint=diffrax.RecursiveCheckpointAdjoint()))
+        return out
+
+    def iso_ratings(self, z, responses=None) -> dict[str, dict[str, float]]:
+        """Exact ISO/TS 18571 per experiment and fitted channel (of ``responses`` if given)."""
+        from neckjax.experiments import rate
+
+        out = {}
+        responses = self.responses(z) if responses is None else responses
+        for fe, r in zip(self.experiments, responses):
+            chans = sorted({t.channel for t in fe.targets}, key=[t.channel for t in fe.targets].index)
+            if not bool(r.ok):
+                out[fe.experiment.name] = {c: float("nan") for c in chans}
+                continue
+            rat = rate(fe.experiment, r, chans)
+            out[fe.experiment.name] = {c: float(rat[c].total) for c in chans}
+        return out
+
+
+# ---- static moment-angle fits --------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class StaticCurve:
+    """Measured rotation magnitudes [rad] at moment magnitudes [N m] for one specimen branch."""
+
+    level: str
+    branch: str  #: "flexion" or "extension"
+    joints: tuple[int, ...]  #: model joints in series
+    moment: np.ndarray
+    angle: np.ndarray
+    scale: np.ndarray  #: normalising half-width [rad]
+    source: str
+
+
+class StaticProblem:
+    """Camacho law (inverted) against static FSU moment-angle curves (module docstring)."""
+
+    kind = "static"
+
+    def __init__(self, pmap: ParameterMap, curves: list[StaticCurve]):
+        self.pmap = pmap
+        self.curves = curves
+        self.n_data = sum(c.moment.size for c in curves)
+        self.loss = "corridor"
+        self._counts = {"simulations": 0, "jacobians": 0}
+
+    @staticmethod
+    def model_angle(params, curve: StaticCurve, moment):
+        """Rotation [rad] of the joints in series at moment magnitude ``moment`` [N m]."""
+        if curve.branch == "flexion":
+            A, B = params.A_flex, params.B_flex
+        else:
+            A, B = params.A_ext, params.B_ext
+        deg = sum(jnp.log1p(moment / A[j]) / B[j] for j in curve.joints)
+        return deg * DEG
+
+    def _data_residuals(self, z):
+        params = self.pmap.params(z)
+        return jnp.concatenate([
+            (self.model_angle(params, c, jnp.asarray(c.moment)) - c.angle) / c.scale
+            for c in self.curves])
+
+    def residuals(self, z):
+        return jnp.concatenate([self._data_residuals(z), self.pmap.prior_residuals(z)])
+
+    def loss_fn(self, z):
+        return 0.5 * jnp.sum(self.residuals(z) ** 2)
+
+    least_squares = True

@@ -1,0 +1,308 @@
+"""Optimisers for a fit problem: optimistix LM / BFGS and optax Adam / L-BFGS, multistart, resume.
+
+Every method runs as a Python loop over a jit-compiled step, so that each step's loss is recorded
+(``history``), a progress bar can show it, and a checkpoint can be written between steps:
+
+* ``"lm"``: :class:`optimistix.LevenbergMarquardt` on the residual vector (least squares only);
+  Jacobians in forward mode (:func:`neckjax.fit.objective.forward_jacobian`).
+* ``"bfgs"``: :class:`optimistix.BFGS` on the scalar loss (any loss kind).
+* ``"adam"``, ``"lbfgs"``: :func:`optax.adam` / :func:`optax.lbfgs` (zoom line search) on the scalar
+  loss, for large or non-least-squares problems.
+
+The optimistix solvers are driven through their ``init``/``step``/``terminate`` interface, exactly
+what :func:`optimistix.least_squares` does inside its loop. A resumed run restarts the interrupted
+start from its last iterate with a fresh solver state (the LM damping or the BFGS Hessian estimate
+are rebuilt), so a resumed run can take a few more steps than an uninterrupted one; finished starts
+are never recomputed.
+
+Multistart: start 0 is the nominal (thesis) point or the configured start; the others are Latin
+hypercube samples in the optimiser space (bounded entries: uniform over their logistic range,
+z ∈ [−4, 4]; unbounded: z₀ ± ``spread``) or, with ``sampler = "prior"``, draws from the priors. Starts
+run one after the other with one compiled step function: batching them with ``vmap`` runs every
+member's ODE solve in lock-step with the slowest, which measured slower than serial on the CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from neckjax._atomic import write_json
+
+__all__ = ["OptimizerSettings", "StartResult", "run_start", "start_points", "run_multistart"]
+
+METHODS = ("lm", "bfgs", "adam", "lbfgs")
+
+
+@dataclasses.dataclass(frozen=True)
+class OptimizerSettings:
+    method: str = "lm"
+    max_steps: int = 40
+    rtol: float = 1e-4  #: optimistix: relative tolerance on the step / loss (Cauchy termination)
+    atol: float = 1e-6
+    learning_rate: float = 0.05  #: adam
+    gtol: float = 1e-6  #: optax: stop when the gradient norm is below this
+
+
+@dataclasses.dataclass
+class StartResult:
+    start: int
+    z0: list[float]
+    z: list[float]
+    loss0: float
+    loss: float
+    history: list[float]
+    steps: int
+    converged: bool
+    message: str
+    wall_s: float
+    evaluations: int  #: loss or residual evaluations (each: one ODE solve per experiment)
+    jacobians: int  #: Jacobian or gradient evaluations
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _history_value(state) -> float:
+    info = state.f_info
+    if hasattr(info, "residual"):
+        return float(0.5 * jnp.sum(info.residual ** 2))
+    return float(info.f)
+
+
+class _Stepper:
+    """Compiled init/step for one problem and method (reused across starts)."""
+
+    def __init__(self, problem, s: OptimizerSettings):
+        import optimistix as optx
+        import optax
+
+        self.problem, self.s = problem, s
+        if s.method not in METHODS:
+            raise ValueError(f"optimizer.method: {s.method!r} is not one of {METHODS}")
+        if s.method == "lm" and not problem.least_squares:
+            raise ValueError("optimizer.method: 'lm' needs a least-squares loss (loss.kind = "
+                             "'corridor'); use 'bfgs', 'adam' or 'lbfgs' for a rating loss")
+        tags = frozenset()
+        if s.method in ("lm", "bfgs"):
+            if s.method == "lm":
+                solver = optx.LevenbergMarquardt(rtol=s.rtol, atol=s.atol)
+                fn = lambda y, args: (_call(problem.residuals, y, args), None)  # noqa: E731
+            else:
+                solver = optx.BFGS(rtol=s.rtol, atol=s.atol)
+                fn = lambda y, args: (_call(problem.loss_fn, y, args), None)  # noqa: E731
+
+            @eqx.filter_jit
+            def init(y, args):
+                f_struct = jax.eval_shape(lambda: fn(y, args)[0])
+                return solver.init(fn, y, args, {}, f_struct, None, tags)
+
+            @eqx.filter_jit
+            def step(y, state, args):
+                y, state, _ = solver.step(fn, y, args, {}, state, tags)
+                done, result = solver.terminate(fn, y, args, {}, state, tags)
+                return y, state, done, result
+
+            self._init, self._step = init, step
+        else:
+            if s.method == "adam":
+                opt = optax.adam(s.learning_rate)
+
+                @eqx.filter_jit
+                def step(y, state, args):
+                    value, grad = jax.value_and_grad(lambda x: _call(problem.loss_fn, x, args))(y)
+                    updates, state = opt.update(grad, state, y)
+                    return optax.apply_updates(y, updates), state, value, jnp.linalg.norm(grad)
+            else:
+                opt = optax.lbfgs()
+
+                @eqx.filter_jit
+                def step(y, state, args):
+                    f = lambda x: _call(problem.loss_fn, x, args)  # noqa: E731
+                    value, grad = optax.value_and_grad_from_state(f)(y, state=state)
+                    updates, state = opt.update(grad, state, y, value=value, grad=grad,
+                                                value_fn=f)
+                    return optax.apply_updates(y, updates), state, value, jnp.linalg.norm(grad)
+
+            self._init = eqx.filter_jit(lambda y, args: opt.init(y))
+            self._step = step
+        self._loss = eqx.filter_jit(lambda y, args: _call(problem.loss_fn, y, args))
+
+    def loss(self, z, args=None) -> float:
+        return float(self._loss(jnp.asarray(z, float), args))
+
+    def run(self, k: int, z0, *, progress=None, on_step=None, args=None) -> StartResult:
+        import optimistix as optx
+
+        s = self.s
+        t0 = time.perf_counter()
+        y = jnp.asarray(z0, float)
+        loss0 = self.loss(y, args)
+        history, evals, jacs = [loss0], 1, 0
+        state = self._init(y, args)
+        converged, message, steps = False, "max_steps reached", 0
+        best_y, best = y, loss0
+        for steps in range(1, s.max_steps + 1):
+            if s.method in ("lm", "bfgs"):
+                y, state, done, result = self._step(y, state, args)
+                evals, jacs = evals + 1, jacs + 1
+                value = _history_value(state)
+                if bool(done):
+                    converged = result == optx.RESULTS.successful
+                    message = "converged" if converged else optx.RESULTS[result]
+            else:
+                y_new, state, value, gnorm = self._step(y, state, args)
+                value = float(value)  # loss at y (before the update)
+                evals, jacs = evals + 1, jacs + 1
+                if value < best:
+                    best_y, best = y, value
+                y = y_new
+                done = float(gnorm) < s.gtol
+                if done:
+                    converged, message = True, "gradient norm below gtol"
+            history.append(float(value))
+            if progress is not None:
+                progress.set_postfix(start=k, step=steps, loss=f"{value:.4g}")
+                progress.update(1)
+            if on_step is not None:
+                on_step(k, np.asarray(y), history)
+            if bool(done):
+                break
+        if s.method in ("adam", "lbfgs"):
+            last = self.loss(y, args)
+            evals += 1
+            if last < best:
+                best_y, best = y, last
+            y = best_y
+        loss = self.loss(y, args)
+        evals += 1
+        return StartResult(k, np.asarray(z0, float).tolist(), np.asarray(y).tolist(), loss0, loss,
+                           history, steps, converged, str(message),
+                           time.perf_counter() - t0, evals, jacs)
+
+
+def _call(f, y, args):
+    """Problems take ``z`` only; profile problems (fixed entries passed as ``args``) take both."""
+    return f(y) if args is None else f(y, args)
+
+
+def run_start(problem, z0, settings: OptimizerSettings, **kw) -> StartResult:
+    """Optimise one start (see :class:`_Stepper`)."""
+    return _Stepper(problem, settings).run(0, z0, **kw)
+
+
+def start_points(pmap, n: int, *, sampler: str = "lhs", seed: int = 0, spread: float = 0.5,
+                 z_start=None) -> np.ndarray:
+    """``(n, p)`` start vectors: the first is ``z_start`` (default nominal), then samples."""
+    z0 = pmap.z0() if z_start is None else np.asarray(z_start, float)
+    if n < 1:
+        raise ValueError("multistart.n must be >= 1")
+    out = [z0]
+    if n > 1:
+        rng = np.random.default_rng(seed)
+        ranges = pmap.bounds_z()
+        if sampler == "lhs":
+            from scipy.stats import qmc
+
+            u = qmc.LatinHypercube(d=pmap.size, seed=rng).random(n - 1)
+            for row in u:
+                z = np.empty(pmap.size)
+                for i, (ui, r) in enumerate(zip(row, ranges)):
+                    z[i] = (r[0] + (r[1] - r[0]) * ui) if r is not None else (
+                        z0[i] + spread * (2 * ui - 1))
+                out.append(z)
+        elif sampler == "prior":
+            sds = []
+            for g in pmap.groups:
+                sd = g.prior_sd if (g.prior_sd is not None and g.transform == "log"
+                                    and g.bounds is None) else None
+                sds += [sd] * g.size
+            for _ in range(n - 1):
+                z = z0.copy()
+                for i, (sd, r) in enumerate(zip(sds, ranges)):
+                    if sd is not None:
+                        z[i] = z0[i] + sd * rng.standard_normal()
+                    elif r is not None:
+                        z[i] = rng.uniform(*r)
+                    else:
+                        z[i] = z0[i] + spread * rng.uniform(-1, 1)
+                out.append(z)
+        else:
+            raise ValueError(f"multistart.sampler: {sampler!r} is not 'lhs' or 'prior'")
+    return np.stack(out)
+
+
+def run_multistart(problem, starts: np.ndarray, settings: OptimizerSettings, *,
+                   checkpoint: str | Path | None = None, fingerprint: str = "",
+                   progress: bool = True, log=None) -> list[StartResult]:
+    """Run every start (resuming from ``checkpoint`` when it matches ``fingerprint``).
+
+    The checkpoint (JSON, written atomically after every step) holds the finished starts and the
+    current start's last iterate.
+    """
+    stepper = _Stepper(problem, settings)
+    done: list[StartResult] = []
+    resume_z, resume_k = None, None
+    ck = Path(checkpoint) if checkpoint is not None else None
+    if ck is not None and ck.exists():
+        data = json.loads(ck.read_text())
+        if data.get("fingerprint") != fingerprint:
+            raise ValueError(f"{ck}: checkpoint of a different fit configuration; remove it or use "
+                             "another --out")
+        done = [StartResult(**d) for d in data.get("finished", [])]
+        if data.get("current") is not None:
+            resume_k, resume_z = data["current"]["start"], data["current"]["z"]
+        if log:
+            log(f"resuming: {len(done)} finished start(s)"
+                + (f", start {resume_k} from step {data['current']['step']}" if resume_k is not None
+                   else ""))
+
+    def save(current):
+        if ck is not None:
+            write_json(ck, {"fingerprint": fingerprint, "finished": [d.to_dict() for d in done],
+                            "current": current})
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=settings.max_steps * (len(starts) - len(done)), desc="fit", unit="step",
+                   file=sys.stderr, disable=None)
+    try:
+        for k in range(len(done), len(starts)):
+            z0 = starts[k]
+            if resume_k == k and resume_z is not None:
+                z_init = np.asarray(resume_z, float)
+            else:
+                z_init = z0
+
+            def on_step(k_, y, hist, _z0=z0):
+                save({"start": k_, "z": y.tolist(), "step": len(hist) - 1})
+
+            res = stepper.run(k, z_init, progress=bar, on_step=on_step)
+            res.z0 = np.asarray(z0, float).tolist()
+            done.append(res)
+            save(None)
+            if log:
+                log(f"start {k}: loss {res.loss0:.5g} -> {res.loss:.5g} in {res.steps} steps "
+                    f"({res.message}, {res.wall_s:.1f} s)")
+    finally:
+        if bar is not None:
+            bar.close()
+    return done
+
+
+def best_of(results: list[StartResult]) -> StartResult:
+    finite = [r for r in results if math.isfinite(r.loss)]
+    if not finite:
+        raise RuntimeError("every start of the fit failed (non-finite loss)")
+    return min(finite, key=lambda r: r.loss)
