@@ -31,7 +31,9 @@ are rerun with tighter settings (``retry_rtol_factor``, ``retry_max_steps``); me
 are recorded with ``status="failed"`` and NaN criteria, never aborting the batch. Each chunk is
 written atomically to ``DIR/chunks/chunk_XXXXX.parquet``; a rerun skips finished chunks. ``DIR`` holds
 ``config.json`` with the configuration hash, and a run directory from a different configuration is
-refused.
+refused. With ``backend="dask"`` the chunks are ``dask.distributed`` tasks (LocalCluster of
+single-threaded worker processes, or an existing cluster); results come back to the calling process,
+which writes them the same way: the files are identical to the serial backend's.
 
 ``NIC`` is computed with Boström's rear-impact sign for every member; ``NIC_front`` (the sign flipped)
 is stored too for frontal members (``rear == False``).
@@ -451,41 +453,154 @@ def chunk_members(cfg: dict[str, Any], members: dict[str, np.ndarray]) -> list[n
     return [order[s : s + size] for s in range(0, n, size)]
 
 
+BACKENDS = ("serial", "dask")
+_DASK_HINT = "pip install 'neckjax[dask]'"
+
+
 def run(cfg: dict[str, Any], out_dir: str | Path, *, progress: bool = True,
-        max_chunks: int | None = None) -> dict[str, Any]:  # fmt: skip
+        max_chunks: int | None = None, backend: str = "serial", scheduler: str | None = None,
+        n_workers: int | None = None) -> dict[str, Any]:  # fmt: skip
     """Run (or resume) the study ``cfg`` into ``out_dir``; returns a summary dict.
 
     Finished chunks on disk are skipped. ``max_chunks`` stops after computing that many new chunks
     (to split a long study over sessions; used by the resumability test).
+
+    ``backend="dask"`` runs the chunks as ``dask.distributed`` tasks (the optional extra
+    ``neckjax[dask]``): on the cluster at ``scheduler`` (an address such as
+    ``tcp://host:8786``), or by default on a ``LocalCluster`` of ``n_workers`` single-threaded worker
+    processes (default: :func:`default_workers`). A worker computes a chunk exactly as the serial
+    loop does (same padding, retry and status) and sends the columns back; this process writes each
+    chunk atomically as it arrives, so resume, refusal of a foreign run directory and the files are
+    those of the serial backend (and identical to it on the same machine). Workers need neckjax
+    installed, not the run directory.
     """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend != "dask" and (scheduler is not None or n_workers is not None):
+        raise ValueError("scheduler and n_workers need backend='dask'")
+    if scheduler is not None and n_workers is not None:
+        raise ValueError("n_workers is for the default LocalCluster; a scheduler brings its own workers")
+    if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
+        raise ValueError(f"n_workers must be an integer >= 1, got {n_workers!r}")
+    if backend == "dask":
+        _require_distributed()
     out_dir = prepare_run_dir(cfg, out_dir)
     members = sample(cfg)
     chunks = chunk_members(cfg, members)
-    todo = [k for k in range(len(chunks)) if not _chunk_path(out_dir, k).exists()]
-    runner = None
-    computed = 0
+    left = [k for k in range(len(chunks)) if not _chunk_path(out_dir, k).exists()]
+    todo = left if max_chunks is None else left[: max(max_chunks, 0)]
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(chunks), initial=len(chunks) - len(todo), unit="chunk", desc="population")
+        bar = tqdm(total=len(chunks), initial=len(chunks) - len(left), unit="chunk",
+                   desc=f"population ({backend})")  # fmt: skip
     try:
-        for k in todo:
-            if max_chunks is not None and computed >= max_chunks:
-                break
-            runner = runner or _Runner(cfg)
-            idx = chunks[k]
-            cols = _member_columns(members, idx)
-            cols.update(runner.run_chunk(members, idx))
-            _write_parquet(_chunk_path(out_dir, k), cols)
-            computed += 1
-            if bar is not None:
-                bar.update(1)
+        if backend == "dask":
+            computed = _run_dask(cfg, out_dir, members, chunks, todo, bar, scheduler, n_workers)
+        else:
+            computed = _run_serial(cfg, out_dir, members, chunks, todo, bar)
     finally:
         if bar is not None:
             bar.close()
     done = sum(_chunk_path(out_dir, k).exists() for k in range(len(chunks)))
     return {"chunks": len(chunks), "done": done, "computed": computed, "complete": done == len(chunks)}
+
+
+def _run_serial(cfg, out_dir, members, chunks, todo, bar) -> int:
+    runner = None
+    for k in todo:
+        runner = runner or _Runner(cfg)
+        idx = chunks[k]
+        cols = _member_columns(members, idx)
+        cols.update(runner.run_chunk(members, idx))
+        _write_parquet(_chunk_path(out_dir, k), cols)
+        if bar is not None:
+            bar.update(1)
+    return len(todo)
+
+
+def default_workers() -> int:
+    """LocalCluster size: the CPUs this process may use (``taskset`` honoured), at most 4."""
+    import os
+
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(4, cpus))
+
+
+class MissingExtraError(ImportError):
+    """An optional dependency (extra) of neckjax is not installed."""
+
+
+def _require_distributed():
+    try:
+        import distributed  # noqa: F401
+    except ImportError as err:
+        raise MissingExtraError(
+            f"backend 'dask' needs dask.distributed, which is not installed: {_DASK_HINT} "
+            f"(the optional extra 'dask')"
+        ) from err
+
+
+def _run_dask(cfg, out_dir, members, chunks, todo, bar, scheduler, n_workers) -> int:
+    """Submit one task per chunk; write each result as it completes. Chunks whose task raised
+    are left unwritten (a rerun computes them) and the first error is raised at the end."""
+    if not todo:
+        return 0
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(n_workers=n_workers or default_workers(), threads_per_worker=1,
+                               processes=True, dashboard_address=None)  # fmt: skip
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    computed, errors = 0, []
+    try:
+        futures = {}
+        for k in todo:  # each task carries its members' draws (a few kB), not the whole sample
+            sub = {name: v[chunks[k]] for name, v in members.items()}
+            futures[client.submit(_dask_chunk, cfg, sub, pure=False, retries=1)] = k
+        for fut in as_completed(futures):
+            k = futures[fut]
+            try:
+                res = fut.result()
+            except Exception as err:  # a task error must not lose the other chunks
+                errors.append((k, err))
+                continue
+            idx = chunks[k]
+            cols = _member_columns(members, idx)
+            cols.update(res)
+            _write_parquet(_chunk_path(out_dir, k), cols)
+            computed += 1
+            if bar is not None:
+                bar.update(1)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    if errors:
+        k, err = errors[0]
+        raise RuntimeError(f"{len(errors)} chunk task(s) raised (first: chunk {k}); finished chunks "
+                           f"are kept, rerun to compute the rest") from err  # fmt: skip
+    return computed
+
+
+#: per worker process: one compiled runner per configuration hash
+_WORKER_RUNNERS: dict[str, _Runner] = {}
+
+
+def _dask_chunk(cfg, sub):
+    """Task body (runs on a dask worker): the result columns of one chunk's members ``sub``."""
+    h = config_hash(cfg)
+    runner = _WORKER_RUNNERS.get(h)
+    if runner is None:
+        runner = _WORKER_RUNNERS[h] = _Runner(cfg)
+    return runner.run_chunk(sub, np.arange(len(sub["member"])))
 
 
 def load_results(out_dir: str | Path):

@@ -250,3 +250,73 @@ def test_chunks_group_similar_delta_v_and_cover_every_member_once():
     np.testing.assert_array_equal(plain[1], np.arange(5, 10))
     with pytest.raises(ValueError, match="group_by"):
         pop.override(cfg, study={"group_by": "mass"})
+
+
+# ---- dask.distributed backend ----------------------------------------------------------------
+SIX = {**TINY, "study": {**TINY["study"], "n": 6}}  # 3 chunks of 2
+
+
+def test_dask_backend_resumes_and_writes_the_serial_results(tmp_path):
+    """A run interrupted on the serial backend is finished by dask tasks on a LocalCluster (one
+    worker process, to keep it short: each worker compiles once): the finished chunk is skipped,
+    the other two run as tasks, and every file holds exactly what the serial backend writes."""
+    pytest.importorskip("distributed")
+    cfg = pop.validate_config(SIX)
+    serial = pop.run(cfg, tmp_path / "serial", progress=False)
+    assert serial["complete"] and serial["chunks"] == 3
+    out = tmp_path / "dask"
+    assert pop.run(cfg, out, progress=False, max_chunks=1)["done"] == 1
+    chunk0 = out / "chunks" / "chunk_00000.parquet"
+    stamp = chunk0.stat().st_mtime_ns
+    state = pop.run(cfg, out, progress=False, backend="dask", n_workers=1)
+    assert state == {"chunks": 3, "done": 3, "computed": 2, "complete": True}
+    assert chunk0.stat().st_mtime_ns == stamp  # not recomputed
+    for k in range(3):
+        name = f"chunk_{k:05d}.parquet"
+        a = pd.read_parquet(tmp_path / "serial" / "chunks" / name)
+        b = pd.read_parquet(out / "chunks" / name)
+        pd.testing.assert_frame_equal(b, a, check_exact=True)  # bit for bit, status included
+    df = pop.load_results(out)
+    assert list(df["member"]) == list(range(6)) and set(df["status"]) <= {"ok", "retried"}
+    assert not list((out / "chunks").glob(".*.tmp"))  # no half-written files left behind
+    # a finished run submits nothing (and starts no cluster)
+    assert pop.run(cfg, out, progress=False, backend="dask")["computed"] == 0
+
+
+def test_dask_backend_errors_are_clear(tmp_path, monkeypatch, capsys):
+    cfg = pop.validate_config(TINY)
+    with pytest.raises(ValueError, match="backend must be one of"):
+        pop.run(cfg, tmp_path / "a", backend="spark")
+    with pytest.raises(ValueError, match="need backend='dask'"):
+        pop.run(cfg, tmp_path / "a", scheduler="tcp://127.0.0.1:8786")
+    with pytest.raises(ValueError, match="n_workers must be"):
+        pop.run(cfg, tmp_path / "a", backend="dask", n_workers=0)
+    monkeypatch.setitem(__import__("sys").modules, "distributed", None)  # as if not installed
+    with pytest.raises(pop.MissingExtraError, match=r"pip install 'neckjax\[dask\]'"):
+        pop.run(cfg, tmp_path / "a", backend="dask")
+    assert not (tmp_path / "a").exists()  # refused before touching the run directory
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text(TINY_TOML)
+    assert main(["population", str(cfg_file), "--out", str(tmp_path / "b"), "--backend", "dask",
+                 "--no-progress"]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "needs dask.distributed" in err and "extra 'dask'" in err
+    assert main(["population", str(cfg_file), "--out", str(tmp_path / "b"), "--workers", "2",
+                 "--no-progress"]) == 2  # fmt: skip
+    assert "need --backend dask" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_dask_scheduler_address(full_run, tmp_path):
+    """``--scheduler ADDRESS``: the two chunks run on an existing 2-worker cluster (one per worker
+    process, in parallel); results equal the serial run."""
+    distributed = pytest.importorskip("distributed")
+    _, _, df_full = full_run
+    cfg_file = tmp_path / "tiny.toml"
+    cfg_file.write_text(TINY_TOML)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=None) as cluster:
+        out = tmp_path / "run"
+        assert main(["population", str(cfg_file), "--out", str(out), "--scheduler",
+                     cluster.scheduler_address, "--no-progress", "--no-plots"]) == 0  # fmt: skip
+    pd.testing.assert_frame_equal(pd.read_parquet(out / "results.parquet"), df_full, check_exact=True)
+    assert json.loads((out / "summary.json").read_text())["members"] == 4
