@@ -123,11 +123,12 @@ class DynamicProblem:
 
     def __init__(self, pmap: ParameterMap, experiments: list[FitExperiment], *, model="1dof",
                  law="camacho", limits="smooth", gravity=False, rtol=1e-5, atol=1e-7,
-                 max_steps=16384, loss="corridor", rating_weight=1.0):
+                 max_steps=16384, loss="corridor", rating_weight=1.0, **sim_kwargs):
         self.pmap = pmap
         self.experiments = experiments
         self.options = dict(model=model, law=law, limits=limits, gravity=bool(gravity),
-                            rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
+                            rtol=float(rtol), atol=float(atol), max_steps=int(max_steps),
+                            **sim_kwargs)
         self.loss = loss
         self.rating_weight = float(rating_weight)
         self.n_data = sum(t.idx.size for e in experiments for t in e.targets)

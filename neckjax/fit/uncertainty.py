@@ -114,6 +114,25 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
     }
 
 
+def _crossings(rows):
+    """[low, high] where Δχ² crosses 3.84, linearly interpolated between grid points."""
+    v = np.array([r["value"] for r in rows])
+    d = np.array([r["delta_chi2"] for r in rows])
+    i0 = int(np.argmin(d))
+    if d[i0] >= CHI2_95:
+        return None
+    lo, hi = v[0], v[-1]
+    for i in range(i0, 0, -1):
+        if d[i - 1] >= CHI2_95:
+            lo = v[i] + (CHI2_95 - d[i]) * (v[i - 1] - v[i]) / (d[i - 1] - d[i])
+            break
+    for i in range(i0, len(v) - 1):
+        if d[i + 1] >= CHI2_95:
+            hi = v[i] + (CHI2_95 - d[i]) * (v[i + 1] - v[i]) / (d[i + 1] - d[i])
+            break
+    return [float(lo), float(hi)]
+
+
 class _Profiled:
     """The problem with entry ``k`` fixed to ``args`` (the profiled value in z)."""
 
@@ -156,8 +175,7 @@ def profile(problem, z_hat, name: str, *, se_z: float, s2_eff: float, points: in
         rows.append({"z": float(zk), "value": val, "loss": res.loss, "delta_chi2": d})
         if log:
             log(f"profile {name}: value {val:.4g}  delta chi2 {d:.3g}")
-    inside = [r["value"] for r in rows if r["delta_chi2"] < CHI2_95]
     return {"name": name, "points": rows, "threshold": CHI2_95,
-            "interval95": [min(inside), max(inside)] if inside else None,
+            "interval95": _crossings(rows),
             "open_below": bool(rows[0]["delta_chi2"] < CHI2_95),
             "open_above": bool(rows[-1]["delta_chi2"] < CHI2_95)}
