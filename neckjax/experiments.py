@@ -43,7 +43,8 @@ import numpy as np
 
 from neckjax.corridor import Corridor
 
-__all__ = ["Channel", "Experiment", "NAMES", "load", "rate", "simulate_experiment"]
+__all__ = ["Channel", "Experiment", "NAMES", "load", "rate", "simulate_experiment",
+           "nbdl15g_subject_pulses"]
 
 NAMES = ("nbdl15g", "stemper2004-1.8", "kang2018-frontal", "kang2018-lateral")
 
@@ -183,6 +184,30 @@ def _nbdl() -> Experiment:
         "Input: point-wise mean of 7 subjects, CFC 60; T1 rotation prescribed. "
         "Frame inferred from the numbers (x forward, z up, + flexion in the files).",
     )
+
+
+def nbdl15g_subject_pulses() -> dict[str, object]:
+    """Each NBDL 15 g volunteer's own T1 input ``{subject id: Pulse}`` (same frame and CFC 60
+    filtering as the mean input of :func:`load` ``("nbdl15g")``)."""
+    from neckjax.io.arcgen import read_response_curves
+
+    ds = "nbdl-frontal-15g"
+    conv = {"T1 XAccel": G0, "T1 ZAccel": G0, "T1 YrotDisp": -DEG}
+    curves = {ch: read_response_curves(_fetch(ds, f"NBDL 15g Frontal - {ch}.mat"), y_scale=f)
+              for ch, f in conv.items()}
+    out = {}
+    ax = curves["T1 XAccel"]
+    for i, sid in enumerate(ax.ids):
+        def of(ch):
+            c = curves[ch]
+            if sid not in c.ids:
+                raise ValueError(f"NBDL subject {sid}: no {ch} curve")
+            k = c.ids.index(sid)
+            return np.interp(ax.t[i], c.t[k], c.y[k])
+
+        out[sid] = _filtered_pulse(ax.t[i], ax.y[i], of("T1 ZAccel"), of("T1 YrotDisp"),
+                                   name=f"nbdl15g-{sid}", source=ax.source)
+    return out
 
 
 # ---- Stemper -------------------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """``neckjax fit CONFIG --out DIR``: identify model parameters from experimental corridors.
 
-CONFIG is a fit TOML file (see ``fits/``; every key is documented in ``fits/nbdl15g_frontal.toml``).
+CONFIG is a fit TOML file (see ``fits/``; every key is documented in ``fits/nbdl15g_frontal.toml``)
+or the name of a shipped fit; without CONFIG the default problem, NBDL 15 g frontal, is fitted.
 The outputs are listed in :mod:`neckjax.fit.run`; ``DIR/params.json`` is read by
 ``neckjax simulate --params``. An interrupted run resumes from ``DIR/checkpoint.json`` when started
 again with the same CONFIG and options.
@@ -14,7 +15,9 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", type=Path, metavar="CONFIG.toml", help="fit problem (fits/*.toml)")
+    p.add_argument("config", nargs="?", default=None, metavar="CONFIG",
+                   help="fit file (fits/*.toml) or the name of a shipped fit: nbdl15g_frontal "
+                   "(default), stemper2004_rear, kang2018_lateral, fsu_static, synthetic_recovery")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     p.add_argument("--profile", action="append", default=[], metavar="NAME",
                    help="profile likelihood of a free parameter, e.g. 'A_flex[all]' (repeatable)")

@@ -45,6 +45,7 @@ SECTIONS = {
                   "learning_rate": 0.05, "gtol": 1e-6},
     "multistart": {"n": 1, "sampler": "lhs", "seed": 0, "spread": 0.5},
     "uncertainty": {"enabled": True, "profile": [], "profile_points": 7, "profile_span": 3.0},
+    "validation": {"nbdl_subjects": False},
 }
 EXPERIMENT_KEYS = {"name", "channels", "window", "source", "truth", "noise", "seed", "levels",
                    "branches"}
@@ -255,9 +256,35 @@ def _validate_experiment(src, where, e, kind):
     return e
 
 
-def load_config(path: str | Path) -> FitConfig:
-    """Read and validate a fit TOML file."""
-    path = Path(path)
+DEFAULT_FIT = "nbdl15g_frontal"
+
+
+def shipped_fits() -> dict[str, Path]:
+    """``{name: path}`` of the fit problems shipped with neckjax (``fits/`` in the repository,
+    ``neckjax/_fits`` in an installed wheel)."""
+    here = Path(__file__).resolve().parent.parent
+    for d in (here / "_fits", here.parent / "fits"):
+        if d.is_dir():
+            return {p.stem: p for p in sorted(d.glob("*.toml"))}
+    return {}
+
+
+def resolve(path_or_name: str | Path | None) -> Path:
+    """A fit file path, or the name of a shipped fit (default: ``nbdl15g_frontal``)."""
+    if path_or_name is None:
+        path_or_name = DEFAULT_FIT
+    p = Path(path_or_name)
+    if p.exists():
+        return p
+    shipped = shipped_fits()
+    if p.suffix == "" and p.name in shipped:
+        return shipped[p.name]
+    raise FileNotFoundError(f"fit config not found: {p} (shipped fits: {', '.join(shipped)})")
+
+
+def load_config(path: str | Path | None = None) -> FitConfig:
+    """Read and validate a fit TOML file (or a shipped fit by name; default ``nbdl15g_frontal``)."""
+    path = resolve(path)
     return validate(read_toml(path, "fit config"), str(path), path.parent)
 
 

@@ -152,6 +152,20 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
              [[r["z"], r["value"], r["loss"], r["delta_chi2"]] for r in pr["points"]])
         _plot_profile(pr, out / f"profile_{safe}.png")
 
+    subjects = None
+    if cfg["validation"]["nbdl_subjects"]:
+        from neckjax.fit.validation import nbdl_subject_check
+
+        opts = {k: problem.options[k] for k in ("model", "law", "limits", "gravity", "rtol",
+                                                 "atol", "max_steps")}
+        subjects = []
+        for label, p in (("thesis", pmap.nominal), ("fitted", fitted)):
+            for row in nbdl_subject_check(p, **opts):
+                subjects.append({"params": label, **row})
+        _csv(out / "subjects.csv", ["params", "subject", "channel", "fraction_inside", "ok"],
+             [[r["params"], r["subject"], r["channel"], r["fraction_inside"], r["ok"]]
+              for r in subjects])
+
     losses = np.array([r.loss for r in results])
     spread = {}
     if len(results) > 1:
@@ -183,6 +197,12 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
         "wall_s": {"optimisation": t_opt, "total": time.perf_counter() - t_start},
         "versions": _versions(),
     }
+    if subjects is not None:
+        summary["nbdl_subjects"] = {
+            label: {ch: float(np.nanmean([r["fraction_inside"] for r in subjects
+                                          if r["params"] == label and r["channel"] == ch]))
+                    for ch in dict.fromkeys(r["channel"] for r in subjects)}
+            for label in ("thesis", "fitted")}
     if info.get("truth"):
         truth_vals = []
         for d in desc:
@@ -358,6 +378,13 @@ def _report_md(s, unc, prof) -> str:
             L.append("Undetermined direction (sd_z "
                      + (f"{d['sd_z']:.3g}" if math.isfinite(d["sd_z"]) else "inf") + "): "
                      + ", ".join(f"{k} {v:+.2f}" for k, v in d["loadings"].items()))
+    if s.get("nbdl_subjects"):
+        L += ["", "Each NBDL volunteer's own T1 input, mean fraction of the 0-200 ms samples inside "
+              "the ±1 SD corridor (7 subjects):", "", "| parameters | "
+              + " | ".join(s["nbdl_subjects"]["fitted"]) + " |",
+              "|---|" + "---:|" * len(s["nbdl_subjects"]["fitted"])]
+        for label, d in s["nbdl_subjects"].items():
+            L.append(f"| {label} | " + " | ".join(f"{v:.2f}" for v in d.values()) + " |")
     for p in prof:
         iv = p["interval95"]
         L.append(f"Profile {p['name']}: 95 % interval "
