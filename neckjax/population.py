@@ -323,9 +323,10 @@ def _chunk_fn(cfg, rtol, atol, max_steps):
 
 
 @functools.lru_cache(maxsize=16)
-def _compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps):
+def _compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps, temperature=None):
     # Cached on the static settings: a fresh closure would be a fresh jit cache (a recompile per
-    # run and per retry set-up).
+    # run and per retry set-up). ``temperature``: smooth maxima in the criteria (None: exact; the
+    # population runs use None).
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -336,8 +337,8 @@ def _compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps)
     def one(p, pulse):
         r = simulate(p, pulse, model=model, law=law, limits=limits, t_end=t_end, n_save=n_save,
                      rtol=rtol, atol=atol, max_steps=max_steps, throw=False)  # fmt: skip
-        out = injury.criteria(r)
-        out["NIC_front"] = injury.nic(r, direction="front")
+        out = injury.criteria(r, temperature=temperature)
+        out["NIC_front"] = injury.nic(r, direction="front", temperature=temperature)
         out["head_rot_t1_max"] = jnp.max(r.head_rot_t1)
         out["head_rot_t1_min"] = jnp.min(r.head_rot_t1)
         out["head_x_t1_min"] = jnp.min(r.head_x_t1)

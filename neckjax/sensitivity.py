@@ -56,8 +56,13 @@ def criterion_gradients(params, pulse, *, names=MAIN_CRITERIA, temperature: floa
             raise ValueError(f"unknown criteria {missing}; available: {sorted(c)}")
         return {n: c[n] for n in names}
 
-    values = {k: float(v) for k, v in jax.jit(crit)(params).items()}
-    jac = jax.jit(jax.jacrev(crit))(params)
+    def crit_aux(p):
+        c = crit(p)
+        return c, c
+
+    # one compiled program for the values (auxiliary output) and the Jacobian
+    jac, vals = jax.jit(jax.jacrev(crit_aux, has_aux=True))(params)
+    values = {k: float(v) for k, v in vals.items()}
     grads = {n: {f: np.asarray(getattr(jac[n], f)) for f in FIELDS} for n in names}
     return values, grads
 
@@ -180,10 +185,15 @@ NECK_FACTORS = {
 
 
 def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rtol: float = 1e-6,
-               atol: float = 1e-8, max_steps: int = 16384, defaults=None) -> Callable:  # fmt: skip
+               atol: float = 1e-8, max_steps: int = 16384, defaults=None,
+               temperature: float | None = None) -> Callable:  # fmt: skip
     """A function (m, D) -> dict of (m,) criteria for the factors ``names`` (see
     :data:`NECK_FACTORS`); factors not in ``names`` take ``defaults`` (thesis rear 32 km/h: 4.7 kg,
-    scales 1, Δv 5 m/s over 100 ms). Members the solver failed on come back as NaN."""
+    scales 1, Δv 5 m/s over 100 ms). Members the solver failed on come back as NaN. ``temperature``:
+    smooth maxima in the criteria as in :func:`criterion_gradients` (None: exact maxima).
+
+    The function is one jitted ``vmap``, compiled once per number of rows: call it with the same
+    number of rows (pad) to reuse the compiled program."""
     from neckjax import population as pop
     from neckjax.model.params import sagittal, with_head_mass
 
@@ -195,7 +205,8 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
             "duration": 0.100, **(defaults or {})}  # fmt: skip
     nominal = sagittal() if nominal is None else nominal
     fn = pop._compiled_chunk_fn("1dof", "camacho", "smooth", float(t_end), int(n_save),
-                                float(rtol), float(atol), int(max_steps))  # fmt: skip
+                                float(rtol), float(atol), int(max_steps),
+                                None if temperature is None else float(temperature))  # fmt: skip
 
     def model(X):
         import jax
