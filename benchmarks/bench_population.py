@@ -8,6 +8,13 @@ Reports simulations per second and the largest difference in peak head x between
 
     python benchmarks/bench_population.py                 # 32 members, chunks of 16
     python benchmarks/bench_population.py --n 1000 --chunk 50 --scipy-n 20
+
+With ``--study-dir DIR`` it also reports a finished ``neckjax population`` run directory (members,
+status counts, P(NIC > 15) with its exact 95 % interval, and the wall time given by ``--study-wall``,
+measured around the command by the caller; without it, the span from ``config.json`` to the last
+chunk file). ``--compare-rtol 1e-5 1e-4`` solves ``--compare-n`` members at each looser rtol (atol
+scaled in proportion) and reports the largest change of each criterion against the configured rtol.
+Pin it like the study when the machine is shared (``nice -n 10 taskset -c 1 python ...``).
 """
 
 from __future__ import annotations
@@ -35,6 +42,12 @@ def main(argv=None) -> int:
     ap.add_argument("--group-by", choices=("none", "delta_v"), help="override study.group_by")
     ap.add_argument("--out", type=Path, default=HERE / "results" / "population.md")
     ap.add_argument("--append", action="store_true", help="append to --out instead of replacing it")
+    ap.add_argument("--study-dir", type=Path, help="a finished `neckjax population` run directory")
+    ap.add_argument("--study-wall", type=float, help="wall time [s] of the command that ran it")
+    ap.add_argument("--study-note", default="", help="how the study was run (pinning, machine load)")
+    ap.add_argument("--compare-rtol", type=float, nargs="*", default=[], metavar="RTOL",
+                    help="looser tolerances to compare the criteria against the configured one")  # fmt: skip
+    ap.add_argument("--compare-n", type=int, default=8, help="members for --compare-rtol")
     args = ap.parse_args(argv)
 
     import jax
@@ -97,7 +110,8 @@ def main(argv=None) -> int:
 
     lines = [
         "# Population throughput (`benchmarks/bench_population.py`)", "",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs "
+        f"(this process ran on {_usable_cpus()} of them: {_affinity()}), "
         f"jax {jax.__version__} ({jax.default_backend()}); config `{args.config.name}`, "
         f"t_end {m['t_end']} s, rtol {so['rtol']}, atol {so['atol']}, "
         f"chunks grouped by `{cfg['study']['group_by']}`.", "",
@@ -110,6 +124,10 @@ def main(argv=None) -> int:
         f"Largest |peak head x (neckjax) - peak head x (scipy)| over {ns} members: {dpeak * 1e3:.3f} mm.",
         "", "Target of issue 5: >= 50 simulations per second for the 1-DOF model on 2 cores.",
     ]  # fmt: skip
+    if args.compare_rtol:
+        lines += ["", *_tolerance_study(cfg, args.compare_rtol, args.compare_n)]
+    if args.study_dir:
+        lines += ["", *_study_report(args.study_dir, args.study_wall, args.study_note)]
     text = "\n".join(lines) + "\n"
     print(text)
     from neckjax._atomic import write_text
@@ -118,6 +136,88 @@ def main(argv=None) -> int:
         text = args.out.read_text() + "\n" + text
     write_text(args.out, text)
     return 0
+
+
+def _usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _affinity() -> str:
+    if not hasattr(os, "sched_getaffinity"):
+        return "affinity unknown"
+    return "CPU " + ",".join(str(c) for c in sorted(os.sched_getaffinity(0))) + f", nice {os.nice(0)}"
+
+
+def _tolerance_study(cfg, rtols, n):
+    """Criteria at looser rtol (atol in proportion) against the configured rtol on n members
+    spread over the population (every (N // n)-th member, not Δv-sorted), one chunk of n."""
+    import time
+
+    from neckjax import population as pop
+
+    so = cfg["solver"]
+    ref_rtol, ratio = so["rtol"], so["atol"] / so["rtol"]
+    full = pop.override(cfg, study={"chunk_size": n})
+    members = pop.sample(full)
+    idx = np.arange(n) * max(1, full["study"]["n"] // n)
+    crits = ("NIC", "Nij", "Nkm", "IVNIC")
+    rows, ref = [], None
+    for rtol in [ref_rtol, *rtols]:
+        c = pop.override(full, solver={"rtol": rtol, "atol": rtol * ratio})
+        runner = pop._Runner(c)
+        runner.run_chunk(members, idx)  # compile
+        t0 = time.perf_counter()
+        out = runner.run_chunk(members, idx)
+        dt = time.perf_counter() - t0
+        ref = out if ref is None else ref
+        d = {k: float(np.max(np.abs(out[k] - ref[k]))) for k in crits}
+        st = ", ".join(f"{s} {int((out['status'] == s).sum())}" for s in pop.STATUS if (out["status"] == s).any())
+        rows.append(f"| {rtol:g} | {rtol * ratio:g} | {np.median(out['num_steps']):.0f} / "
+                    f"{out['num_steps'].max()} | {dt:.2f} | {n / dt:.2f} | "
+                    + " | ".join(f"{d[k]:.1e}" for k in crits) + f" | {st} |")
+    rng = {k: (float(np.min(ref[k])), float(np.max(ref[k]))) for k in crits}
+    return [
+        f"## Solver tolerance against the criteria ({n} members, one chunk)", "",
+        f"Reference rtol {ref_rtol:g}; criteria ranges there: "
+        + ", ".join(f"{k} {a:.3g}..{b:.3g}" for k, (a, b) in rng.items()) + ".", "",
+        "| rtol | atol | steps median / max | wall [s] | sims/s | max abs dNIC [m²/s²] | dNij | dNkm | dIVNIC | status |",
+        "|---|---|---|---|---|---|---|---|---|---|", *rows,
+    ]  # fmt: skip
+
+
+def _study_report(run_dir: Path, wall, note):
+    import json
+
+    from scipy import stats
+
+    from neckjax import population as pop
+
+    df = pop.load_results(run_dir)
+    meta = json.loads((run_dir / "config.json").read_text())
+    cfg = meta["config"]
+    chunks = sorted((run_dir / "chunks").glob("chunk_*.parquet"))
+    how = "measured around the command"
+    if wall is None:
+        wall = max(f.stat().st_mtime for f in chunks) - (run_dir / "config.json").stat().st_mtime
+        how = "config.json to the last chunk file (excludes start-up and the final plots)"
+    summ = pop.summarise(df)
+    ok = df[df["status"] != "failed"]
+    k, n = int((ok["NIC"] > 15.0).sum()), len(ok)
+    ci = stats.binomtest(k, n).proportion_ci(0.95, method="exact")
+    so = cfg["solver"]
+    return [
+        f"## Study `{cfg['study']['name']}` ({run_dir})", "",
+        f"{summ['members']} members in {len(chunks)} chunks of {cfg['study']['chunk_size']} "
+        f"(grouped by `{cfg['study']['group_by']}`), t_end {cfg['model']['t_end']} s, rtol {so['rtol']:g}, "
+        f"atol {so['atol']:g}, serial backend. {note}".rstrip(), "",
+        "| wall [s] | sims/s | ok | retried | failed | P(NIC > 15) [95 % CI] | median NIC / Nij / Nkm |",
+        "|---|---|---|---|---|---|---|",
+        f"| {wall:.0f} ({how}) | {summ['members'] / wall:.2f} | {summ['n_ok']} | {summ['n_retried']} | "
+        f"{summ['n_failed']} | {k}/{n} = {k / n:.3f} [{ci.low:.3f}, {ci.high:.3f}] | "
+        f"{summ['NIC_median']:.1f} / {summ['Nij_median']:.2f} / {summ['Nkm_median']:.2f} |", "",
+        f"Solver steps per member: median {ok['num_steps'].median():.0f}, max {ok['num_steps'].max()}; "
+        f"P(Nij > 1) = {summ['P(Nij>1)']:.3f}, P(Nkm > 1) = {summ['P(Nkm>1)']:.3f}.",
+    ]  # fmt: skip
 
 
 if __name__ == "__main__":
