@@ -8,6 +8,8 @@ limits, gravity, solver, tolerances' *types*, ``n_save``) are static.
 
 from __future__ import annotations
 
+import copy
+
 import diffrax
 import equinox as eqx
 import jax
@@ -167,6 +169,9 @@ def simulate(
     if not isinstance(pulse, Pulse):
         raise TypeError(f"pulse must be a Pulse, got {type(pulse).__name__}")
     params.validate()
+    if pulse.name != "":  # the name is static metadata: without this every name would recompile
+        pulse = copy.copy(pulse)
+        object.__setattr__(pulse, "name", "")
     if ts is None:
         t1 = float(pulse.t_last) if t_end is None else float(t_end)
         if not t1 > t0:

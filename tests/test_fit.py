@@ -145,27 +145,31 @@ def small_dynamic_problem():
     ts_fit, tg = make_targets(exp, {"head_x": 1.0, "head_rot": 1.0}, dt=0.005, window=(0.0, 0.11),
                               sd_floor=0.0)
     pm = ParameterMap(p0, [FreeParameter("A_ext"), FreeParameter("c_rot", prior_sd=1.0)])
-    prob = DynamicProblem(pm, [FitExperiment(exp, ts_fit, tg)], rtol=1e-8, atol=1e-10,
+    prob = DynamicProblem(pm, [FitExperiment(exp, ts_fit, tg)], rtol=1e-8, atol=1e-10, loss="both",
                           max_steps=6001, stepsize_controller=diffrax.ConstantStepSize(), dt0=2e-5,
                           solver=diffrax.Tsit5())
     return prob
 
 
 def test_loss_gradient_matches_finite_differences(small_dynamic_problem):
+    """Corridor + soft-rating + prior loss: reverse mode through the forward-mode Jacobian."""
     prob = small_dynamic_problem
     z = jnp.asarray(prob.pmap.z0() + np.array([0.2, -0.1]))
-    loss = jax.jit(prob.loss_fn)
     assert bool(prob.simulate(prob.pmap.params(z), prob.experiments[0]).ok)
+    loss = jax.jit(prob.loss_fn)
+    res = jax.jit(prob.residuals)
     g = np.asarray(jax.jit(jax.grad(prob.loss_fn))(z))
     J = np.asarray(jax.jit(jax.jacfwd(prob.residuals))(z))
-    r = np.asarray(jax.jit(prob.residuals)(z))
-    np.testing.assert_allclose(g, J.T @ r, rtol=1e-10)  # reverse mode = transposed forward Jacobian
     assert np.all(np.abs(J[:-1]).max(0) > 0.1)  # the data (not only the prior) depend on both
+    rating = float(jax.jit(prob.rating_loss)(z))
+    assert 0.0 < rating < 2.0 and float(loss(z)) > rating
     h = 1e-5
     for i in range(z.size):
         e = jnp.zeros(z.size).at[i].set(h)
         fd = (float(loss(z + e)) - float(loss(z - e))) / (2 * h)
         assert g[i] == pytest.approx(fd, rel=1e-5), (i, g[i], fd)
+        fd_r = (np.asarray(res(z + e)) - np.asarray(res(z - e))) / (2 * h)
+        np.testing.assert_allclose(J[:, i], fd_r, rtol=1e-5, atol=1e-6 * np.abs(J[:, i]).max())
 
 
 # ---- covariance against linear least squares ------------------------------------------------

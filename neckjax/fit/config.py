@@ -42,7 +42,7 @@ SECTIONS = {
               "max_steps": 16384},
     "loss": {"kind": "corridor", "dt": 0.002, "sd_floor": 0.1, "rating_weight": 1.0},
     "optimizer": {"method": "lm", "max_steps": 30, "rtol": 1e-4, "atol": 1e-6,
-                  "learning_rate": 0.05, "gtol": 1e-6},
+                  "learning_rate": 0.05, "gtol": 1e-6, "patience": 4},
     "multistart": {"n": 1, "sampler": "lhs", "seed": 0, "spread": 0.5},
     "uncertainty": {"enabled": True, "profile": [], "profile_points": 7, "profile_span": 3.0},
     "validation": {"nbdl_subjects": False},
@@ -130,6 +130,7 @@ def validate(raw: dict[str, Any], source: str = "fit config", base_dir: Path | N
     _number(src, "optimizer.max_steps", o["max_steps"], lo=0, integer=True)
     for key in ("rtol", "atol", "learning_rate", "gtol"):
         _number(src, f"optimizer.{key}", o[key], lo=0)
+    _number(src, "optimizer.patience", o["patience"], lo=0, strict=False, integer=True)
     if o["method"] == "lm" and lo["kind"] != "corridor":
         raise _err(src, "optimizer.method", "'lm' needs loss.kind = 'corridor' (a sum of squares)")
     ms = cfg["multistart"]

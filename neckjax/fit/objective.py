@@ -134,7 +134,7 @@ class DynamicProblem:
         self.n_data = sum(t.idx.size for e in experiments for t in e.targets)
         self.targets = [t for e in experiments for t in e.targets]
         self._counts = {"simulations": 0, "jacobians": 0}
-        self._jac_residuals = forward_jacobian(self._data_residuals)
+        self._jac_outputs = forward_jacobian(self._outputs)
 
     # ---- simulation -------------------------------------------------------------------------
     def simulate(self, params, fe: FitExperiment, *, adjoint=None, throw=False, ts=None):
@@ -147,43 +147,57 @@ class DynamicProblem:
             adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw,
             **self.options)
 
-    def _data_residuals(self, z):
+    def _outputs(self, z):
+        """Model values at every target point, concatenated (a failed solve gives values whose
+        residuals are ``BAD_RESIDUAL``, so the optimiser rejects the step)."""
         params = self.pmap.params(z)
         parts = []
         for fe in self.experiments:
             r = self.simulate(params, fe)
             for tg in fe.targets:
                 y = tg.model_values(r)
-                res = math.sqrt(tg.weight) * (y - tg.mean) / tg.scale
-                parts.append(jnp.where(r.ok & jnp.all(jnp.isfinite(res)), res, BAD_RESIDUAL))
+                bad = tg.mean + BAD_RESIDUAL * tg.scale / math.sqrt(max(tg.weight, 1e-300))
+                parts.append(jnp.where(r.ok & jnp.all(jnp.isfinite(y)), y, bad))
         return jnp.concatenate(parts)
+
+    def _split(self, y):
+        out, k = [], 0
+        for tg in self.targets:
+            out.append(y[k:k + tg.idx.size])
+            k += tg.idx.size
+        return out
+
+    def _residuals_from(self, y):
+        return jnp.concatenate([math.sqrt(tg.weight) * (yt - tg.mean) / tg.scale
+                                for tg, yt in zip(self.targets, self._split(y))])
+
+    def _data_residuals(self, z):
+        return self._residuals_from(self._jac_outputs(z))
 
     def residuals(self, z):
         """Data residuals (forward-mode Jacobian) followed by the prior residuals."""
-        return jnp.concatenate([self._jac_residuals(z), self.pmap.prior_residuals(z)])
+        return jnp.concatenate([self._data_residuals(z), self.pmap.prior_residuals(z)])
+
+    def _rating_from(self, y):
+        from neckjax.rating import soft_iso18571
+
+        total = 0.0
+        for tg, yt in zip(self.targets, self._split(y)):
+            total = total + tg.weight * (1.0 - soft_iso18571(jnp.asarray(tg.mean), yt))
+        return self.rating_weight * total
 
     def rating_loss(self, z):
         """Σ_channels w·(1 − soft ISO/TS 18571) (differentiable surrogate)."""
-        from neckjax.rating import soft_iso18571
-
-        params = self.pmap.params(z)
-        total = 0.0
-        for fe in self.experiments:
-            r = self.simulate(params, fe)
-            for tg in fe.targets:
-                total = total + tg.weight * (1.0 - soft_iso18571(jnp.asarray(tg.mean),
-                                                                  tg.model_values(r)))
-        return self.rating_weight * total
+        return self._rating_from(self._jac_outputs(z))
 
     def loss_fn(self, z):
-        """Scalar objective: ½ Σ r² (corridor), the rating term, or both."""
-        out = 0.0
+        """Scalar objective: ½ Σ r² (corridor), the rating term, or both (+ the priors)."""
+        y = self._jac_outputs(z)
+        out = 0.5 * jnp.sum(self.pmap.prior_residuals(z) ** 2)
         if self.loss in ("corridor", "both"):
-            out = out + 0.5 * jnp.sum(self.residuals(z) ** 2)
-        else:
-            out = out + 0.5 * jnp.sum(self.pmap.prior_residuals(z) ** 2)
+            out = out + 0.5 * jnp.sum(self._residuals_from(y) ** 2)
         if self.loss in ("rating", "both"):
-            out = out + self.rating_loss(z)
+            out = out + self._rating_from(y)
         return out
 
     @property

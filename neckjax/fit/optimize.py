@@ -51,6 +51,7 @@ class OptimizerSettings:
     atol: float = 1e-6
     learning_rate: float = 0.05  #: adam
     gtol: float = 1e-6  #: optax: stop when the gradient norm is below this
+    patience: int = 4  #: stop when the best loss fell by < rtol (relative) over this many steps
 
 
 @dataclasses.dataclass
@@ -170,6 +171,15 @@ class _Stepper:
                 if done:
                     converged, message = True, "gradient norm below gtol"
             history.append(float(value))
+            # stall test (after a first improvement: early trust-region/line-search rejections
+            # are normal; BFGS backtracks, so it gets twice the patience)
+            pat = s.patience * (2 if s.method == "bfgs" else 1)
+            if (not bool(done) and pat and len(history) > pat + 1
+                    and min(history) < history[0]):
+                old = min(history[:-pat])
+                if old - min(history) <= s.rtol * abs(old):
+                    done, converged = True, True
+                    message = f"loss changed by < rtol = {s.rtol:g} over {pat} steps"
             if progress is not None:
                 progress.set_postfix(start=k, step=steps, loss=f"{value:.4g}")
                 progress.update(1)

@@ -96,6 +96,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
     z0 = pmap.z0()
     t_opt = time.perf_counter() - t_start
 
+    t_unc = time.perf_counter()
     unc = None
     if cfg["uncertainty"]["enabled"]:
         unc = analyse(problem, z_hat)
@@ -110,6 +111,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
                                points=cfg["uncertainty"]["profile_points"],
                                span=cfg["uncertainty"]["profile_span"], log=log))
 
+    t_unc = time.perf_counter() - t_unc
     fitted = pmap.params(jnp.asarray(z_hat))
     save_params(fitted, out / "params.json")
     desc = pmap.describe(z_hat)
@@ -193,8 +195,9 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
                      for p in prof],
         "counts": {"loss_or_residual_evaluations": n_sims, "jacobian_or_gradient_evaluations": n_jac,
                    "experiments": n_exp,
-                   "ode_solves": n_sims * n_exp if problem.kind == "dynamic" else 0},
-        "wall_s": {"optimisation": t_opt, "total": time.perf_counter() - t_start},
+                   "ode_solves": (n_sims + n_jac) * n_exp if problem.kind == "dynamic" else 0},
+        "wall_s": {"optimisation": t_opt, "uncertainty_and_profiles": t_unc,
+                   "total": time.perf_counter() - t_start},
         "versions": _versions(),
     }
     if subjects is not None:
