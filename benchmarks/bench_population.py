@@ -171,7 +171,8 @@ def _tolerance_study(cfg, rtols, n):
         dt = time.perf_counter() - t0
         ref = out if ref is None else ref
         d = {k: float(np.max(np.abs(out[k] - ref[k]))) for k in crits}
-        st = ", ".join(f"{s} {int((out['status'] == s).sum())}" for s in pop.STATUS if (out["status"] == s).any())
+        counts = {s: int((out["status"] == s).sum()) for s in pop.STATUS}
+        st = ", ".join(f"{s} {c}" for s, c in counts.items() if c)
         rows.append(f"| {rtol:g} | {rtol * ratio:g} | {np.median(out['num_steps']):.0f} / "
                     f"{out['num_steps'].max()} | {dt:.2f} | {n / dt:.2f} | "
                     + " | ".join(f"{d[k]:.1e}" for k in crits) + f" | {st} |")
@@ -180,7 +181,8 @@ def _tolerance_study(cfg, rtols, n):
         f"## Solver tolerance against the criteria ({n} members, one chunk)", "",
         f"Reference rtol {ref_rtol:g}; criteria ranges there: "
         + ", ".join(f"{k} {a:.3g}..{b:.3g}" for k, (a, b) in rng.items()) + ".", "",
-        "| rtol | atol | steps median / max | wall [s] | sims/s | max abs dNIC [m²/s²] | dNij | dNkm | dIVNIC | status |",
+        "| rtol | atol | steps median / max | wall [s] | sims/s | max abs dNIC [m²/s²] | dNij | dNkm "
+        "| dIVNIC | status |",
         "|---|---|---|---|---|---|---|---|---|---|", *rows,
     ]  # fmt: skip
 

@@ -473,7 +473,8 @@ def run(cfg: dict[str, Any], out_dir: str | Path, *, progress: bool = True,
     loop does (same padding, retry and status) and sends the columns back; this process writes each
     chunk atomically as it arrives, so resume, refusal of a foreign run directory and the files are
     those of the serial backend (and identical to it on the same machine). Workers need neckjax
-    installed, not the run directory.
+    installed, not the run directory. The LocalCluster starts its workers with ``spawn``: from a
+    script, call this under ``if __name__ == "__main__":``.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")

@@ -1,8 +1,10 @@
 """Population studies: seeded reproducibility, the scaling law, config validation, retry bookkeeping,
-resumability (interrupt + resume == uninterrupted, bit for bit), refusal of a foreign run dir, CLI."""
+resumability (interrupt + resume == uninterrupted, bit for bit), refusal of a foreign run dir, CLI,
+and the dask.distributed backend (same files as the serial one; clear error without the extra)."""
 
 import json
 import os
+import sys
 
 import numpy as np
 import pandas as pd
@@ -291,7 +293,7 @@ def test_dask_backend_errors_are_clear(tmp_path, monkeypatch, capsys):
         pop.run(cfg, tmp_path / "a", scheduler="tcp://127.0.0.1:8786")
     with pytest.raises(ValueError, match="n_workers must be"):
         pop.run(cfg, tmp_path / "a", backend="dask", n_workers=0)
-    monkeypatch.setitem(__import__("sys").modules, "distributed", None)  # as if not installed
+    monkeypatch.setitem(sys.modules, "distributed", None)  # as if not installed
     with pytest.raises(pop.MissingExtraError, match=r"pip install 'neckjax\[dask\]'"):
         pop.run(cfg, tmp_path / "a", backend="dask")
     assert not (tmp_path / "a").exists()  # refused before touching the run directory

@@ -26,9 +26,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("serial", "dask"), default=None,
                    help="serial (default) or dask.distributed tasks (extra 'neckjax[dask]')")  # fmt: skip
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="dask scheduler of an existing cluster, e.g. tcp://host:8786 (implies --backend dask)")  # fmt: skip
+                   help="dask scheduler of an existing cluster, e.g. tcp://host:8786 "
+                        "(implies --backend dask)")  # fmt: skip
     p.add_argument("--workers", type=int, metavar="N",
-                   help="LocalCluster worker processes (1 thread each; default: usable CPUs, at most 4)")  # fmt: skip
+                   help="LocalCluster worker processes (1 thread each; "
+                        "default: usable CPUs, at most 4)")  # fmt: skip
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="no distributions.png")
 
