@@ -91,13 +91,20 @@ def main(argv=None):
     r_sp = fun(z0)
     agree = float(np.max(np.abs(r_nj - r_sp)))
     scipy_rows = []
+    # a scipy user fits the factors themselves (start 1, bounded > 0): finite differences with a
+    # relative step; in log space the start z = 0 would make scipy's relative step collapse to eps
+    v0 = np.asarray(problem.pmap.flat_values(jnp.asarray(z0)))
+
+    def fun_v(v):
+        return fun(np.log(v))
+
     for label, kw in (("default step", {}), ("diff_step 1e-3", {"diff_step": 1e-3})):
         count["solves"] = 0
         t0 = time.perf_counter()
-        ls = least_squares(fun, z0, jac="2-point", method="trf", xtol=1e-8, ftol=1e-8, gtol=1e-8,
-                           max_nfev=200, **kw)
+        ls = least_squares(fun_v, v0, jac="2-point", method="trf", xtol=1e-8, ftol=1e-8,
+                           gtol=1e-8, max_nfev=200, bounds=(1e-3, np.inf), **kw)
         t_sp = time.perf_counter() - t0
-        v_sp = np.asarray(problem.pmap.flat_values(jnp.asarray(ls.x)))
+        v_sp = np.asarray(ls.x)
         scipy_rows.append((label, t_sp, count["solves"], ls.njev, 0.5 * float(np.sum(ls.fun ** 2)),
                            v_sp, ls.nfev, ls.message))
     v_nj = np.asarray(problem.pmap.flat_values(jnp.asarray(warm.z)))
@@ -129,9 +136,9 @@ def main(argv=None):
         f"({warm.message}); scipy: "
         + "; ".join(f"{lab}: {nf} residual evaluations ({msg})" for lab, _, _, _, _, _, nf, msg
                     in scipy_rows) + ".",
-        "With scipy's default finite-difference step (√eps relative, ~1.5e-8) the differences are"
-        " dominated by the adaptive solver's noise and the fit stops at the start; the ratio uses"
-        " the tuned `diff_step = 1e-3`.",
+        "scipy fits the factors (start 1, bounds > 0); its default finite-difference step is √eps"
+        " relative (~1.5e-8), where the adaptive solver's noise can spoil the differences; the"
+        " ratio uses the tuned `diff_step = 1e-3` (last row).",
         "Truth: A_ext x1.5, c_rot x0.7.",
     ]
     text = "\n".join(lines) + "\n"

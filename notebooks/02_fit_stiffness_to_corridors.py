@@ -23,7 +23,7 @@
 # residuals in units of the corridor SD, optimistix Levenberg-Marquardt.
 #
 # With `SMOKE=1` (CI) the optimiser takes 2 steps and skips the per-subject check; the shipped run
-# (`neckjax fit --out out/fit-nbdl15g`) takes 12 steps.
+# (`neckjax fit --out out/fit-nbdl15g`) takes up to 8.
 
 # %%
 import json
