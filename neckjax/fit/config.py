@@ -42,7 +42,7 @@ SECTIONS = {
               "max_steps": 16384},
     "loss": {"kind": "corridor", "dt": 0.002, "sd_floor": 0.1, "rating_weight": 1.0},
     "optimizer": {"method": "lm", "max_steps": 30, "rtol": 1e-4, "atol": 1e-6,
-                  "learning_rate": 0.05, "gtol": 1e-6, "patience": 4},
+                  "learning_rate": 0.05, "gtol": 1e-6, "patience": 6},
     "multistart": {"n": 1, "sampler": "lhs", "seed": 0, "spread": 0.5},
     "uncertainty": {"enabled": True, "profile": [], "profile_points": 7, "profile_span": 3.0},
     "validation": {"nbdl_subjects": False},

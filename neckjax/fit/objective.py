@@ -24,7 +24,9 @@ one Jacobian costs one batched forward solve and Gauss-Newton/LM/BFGS reuse it.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
 import math
 
 import jax
@@ -37,6 +39,41 @@ __all__ = ["Target", "DynamicProblem", "StaticProblem", "forward_jacobian"]
 
 DEG = math.pi / 180.0
 BAD_RESIDUAL = 1e3  #: residual assigned to every point of a failed solve (rejects the step)
+
+
+@contextlib.contextmanager
+def lenient_errors():
+    """Trace with equinox runtime checks returning NaN instead of raising (``EQX_ON_ERROR=nan``).
+
+    In forward mode, diffrax differentiates each implicit stage's Newton solve by the implicit
+    function theorem; when a trial step's Newton iteration diverges (the step is then rejected and
+    retried smaller), the tangent's linear solve sees NaN and lineax raises, killing the whole fit
+    although the solve itself succeeds. With this mode the discarded tangent is NaN and never reaches
+    the saved outputs. Applied only while our fit functions are traced (equinox reads the mode at
+    trace time); elsewhere the user's setting is untouched.
+    """
+    try:
+        import equinox._errors as ee
+    except ImportError:  # pragma: no cover - layout of another equinox version
+        yield
+        return
+    old = getattr(ee, "EQX_ON_ERROR", None)
+    ee.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        ee.EQX_ON_ERROR = old
+
+
+def lenient(f):
+    """``f`` called under :func:`lenient_errors` (wrap jitted fit functions with it)."""
+
+    @functools.wraps(f)
+    def g(*args, **kwargs):
+        with lenient_errors():
+            return f(*args, **kwargs)
+
+    return g
 
 
 def forward_jacobian(f):
@@ -55,6 +92,7 @@ def forward_jacobian(f):
     def g_jvp(primals, tangents):
         (z,), (dz,) = primals, tangents
         J, r = jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(z)
+        J = jnp.where(jnp.isfinite(J), J, 0.0)  # a failed solve has constant (BAD) outputs
         return r, J @ dz
 
     return g

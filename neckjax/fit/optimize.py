@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from neckjax._atomic import write_json
+from neckjax.fit.objective import lenient
 
 __all__ = ["OptimizerSettings", "StartResult", "run_start", "start_points", "run_multistart"]
 
@@ -51,7 +52,7 @@ class OptimizerSettings:
     atol: float = 1e-6
     learning_rate: float = 0.05  #: adam
     gtol: float = 1e-6  #: optax: stop when the gradient norm is below this
-    patience: int = 4  #: stop when the best loss fell by < rtol (relative) over this many steps
+    patience: int = 6  #: stop when the best loss fell by < rtol (relative) over this many steps
 
 
 @dataclasses.dataclass
@@ -113,7 +114,7 @@ class _Stepper:
                 done, result = solver.terminate(fn, y, args, {}, state, tags)
                 return y, state, done, result
 
-            self._init, self._step = init, step
+            self._init, self._step = lenient(init), lenient(step)
         else:
             if s.method == "adam":
                 opt = optax.adam(s.learning_rate)
@@ -135,8 +136,8 @@ class _Stepper:
                     return optax.apply_updates(y, updates), state, value, jnp.linalg.norm(grad)
 
             self._init = eqx.filter_jit(lambda y, args: opt.init(y))
-            self._step = step
-        self._loss = eqx.filter_jit(lambda y, args: _call(problem.loss_fn, y, args))
+            self._step = lenient(step)
+        self._loss = lenient(eqx.filter_jit(lambda y, args: _call(problem.loss_fn, y, args)))
 
     def loss(self, z, args=None) -> float:
         return float(self._loss(jnp.asarray(z, float), args))
@@ -171,6 +172,9 @@ class _Stepper:
                 if done:
                     converged, message = True, "gradient norm below gtol"
             history.append(float(value))
+            if not math.isfinite(value):
+                message, done = "non-finite loss (solver failure); stopped at the last good point", True
+                y = best_y if s.method in ("adam", "lbfgs") else y
             # stall test (after a first improvement: early trust-region/line-search rejections
             # are normal; BFGS backtracks, so it gets twice the patience)
             pat = s.patience * (2 if s.method == "bfgs" else 1)

@@ -277,7 +277,7 @@ def _plot_dynamic(problem, before, after, out):
             plot_vs_corridor(ax, ch.corridor, models, subjects=list(ch.subjects) or None,
                              title=ch.label, ylabel=f"{name} [{ch.plot_unit}]",
                              scale=ch.plot_scale)
-        fig.suptitle(f"{fe.experiment.title}")
+        fig.suptitle(fe.experiment.title, fontsize=9 if len(chans) == 1 else 11)
         fig.tight_layout()
         savefig(fig, out / f"overlay_{_safe(fe.experiment.name)}.png", dpi=110)
         plt.close(fig)

@@ -52,8 +52,10 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
     """Covariance, standard errors, correlations and identifiability at ``z`` (module docstring)."""
     pmap = problem.pmap
     z = jnp.asarray(z, float)
-    r_d = np.asarray(jax.jit(problem._data_residuals)(z))
-    J_d = np.asarray(jax.jit(jax.jacfwd(problem._data_residuals))(z))
+    from neckjax.fit.objective import lenient
+
+    r_d = np.asarray(lenient(jax.jit(problem._data_residuals))(z))
+    J_d = np.asarray(lenient(jax.jit(jax.jacfwd(problem._data_residuals)))(z))
     J_p = np.asarray(jax.jacfwd(pmap.prior_residuals)(z)) if pmap.n_prior else np.zeros((0, z.size))
     n, p = r_d.size, z.size
     s2 = float(np.sum(r_d ** 2) / max(n - p, 1))
@@ -164,7 +166,10 @@ def profile(problem, z_hat, name: str, *, se_z: float, s2_eff: float, points: in
     grid = z_hat[k] + np.linspace(-span, span, points) * step
     settings = settings or OptimizerSettings(method="lm", max_steps=15)
     stepper = _Stepper(_Profiled(problem, k), settings)
-    loss_hat = float(0.5 * np.sum(np.asarray(jax.jit(problem.residuals)(jnp.asarray(z_hat))) ** 2))
+    from neckjax.fit.objective import lenient
+
+    loss_hat = float(0.5 * np.sum(np.asarray(lenient(jax.jit(problem.residuals))(
+        jnp.asarray(z_hat))) ** 2))
     rest0 = np.delete(z_hat, k)
     rows = []
     for zk in grid:
