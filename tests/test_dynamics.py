@@ -56,7 +56,7 @@ def test_energy_conserved_without_damping_and_input(model, law):
     assert np.all(np.asarray(out["dissipated"]) == 0.0)
 
 
-@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("model", ["1dof", pytest.param("2dof", marks=pytest.mark.slow)])
 def test_power_balance_with_damping_input_and_t1_rotation(model):
     case = nj.builtin("rear-32kmh")
     t = np.asarray(case.pulse.t)

@@ -258,6 +258,7 @@ def test_chunks_group_similar_delta_v_and_cover_every_member_once():
 SIX = {**TINY, "study": {**TINY["study"], "n": 6}}  # 3 chunks of 2
 
 
+@pytest.mark.slow  # ~25 s (starting a LocalCluster); dask is an optional extra
 def test_dask_backend_resumes_and_writes_the_serial_results(tmp_path):
     """A run interrupted on the serial backend is finished by dask tasks on a LocalCluster (one
     worker process, to keep it short: each worker compiles once): the finished chunk is skipped,

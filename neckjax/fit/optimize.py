@@ -18,8 +18,10 @@ are never recomputed.
 Multistart: start 0 is the nominal (thesis) point or the configured start; the others are Latin
 hypercube samples in the optimiser space (bounded entries: uniform over their logistic range,
 z ∈ [−4, 4]; unbounded: z₀ ± ``spread``) or, with ``sampler = "prior"``, draws from the priors. Starts
-run one after the other with one compiled step function: batching them with ``vmap`` runs every
-member's ODE solve in lock-step with the slowest, which measured slower than serial on the CPU.
+run one after the other with one compiled step function. Batching them with ``vmap`` is not
+implemented: it would run every start's ODE solves in lock-step with the slowest one, and on the CPU
+the vmapped population chunks reach about the serial rate (``benchmarks/results/population.md``),
+so it would not pay there.
 """
 
 from __future__ import annotations
