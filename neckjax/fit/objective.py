@@ -171,7 +171,6 @@ class DynamicProblem:
         self.rating_weight = float(rating_weight)
         self.n_data = sum(t.idx.size for e in experiments for t in e.targets)
         self.targets = [t for e in experiments for t in e.targets]
-        self._counts = {"simulations": 0, "jacobians": 0}
         self._jac_outputs = forward_jacobian(self._outputs)
 
     # ---- simulation -------------------------------------------------------------------------
@@ -263,7 +262,7 @@ class DynamicProblem:
         out = {}
         responses = self.responses(z) if responses is None else responses
         for fe, r in zip(self.experiments, responses):
-            chans = sorted({t.channel for t in fe.targets}, key=[t.channel for t in fe.targets].index)
+            chans = list(dict.fromkeys(t.channel for t in fe.targets))
             if not bool(r.ok):
                 out[fe.experiment.name] = {c: float("nan") for c in chans}
                 continue
@@ -296,7 +295,6 @@ class StaticProblem:
         self.curves = curves
         self.n_data = sum(c.moment.size for c in curves)
         self.loss = "corridor"
-        self._counts = {"simulations": 0, "jacobians": 0}
 
     @staticmethod
     def model_angle(params, curve: StaticCurve, moment):

@@ -293,17 +293,13 @@ def run_multistart(problem, starts: np.ndarray, settings: OptimizerSettings, *,
 
         bar = tqdm(total=settings.max_steps * (len(starts) - len(done)), desc="fit", unit="step",
                    file=sys.stderr, disable=None)
+    def on_step(k, y, hist):
+        save({"start": k, "z": y.tolist(), "step": len(hist) - 1})
+
     try:
         for k in range(len(done), len(starts)):
             z0 = starts[k]
-            if resume_k == k and resume_z is not None:
-                z_init = np.asarray(resume_z, float)
-            else:
-                z_init = z0
-
-            def on_step(k_, y, hist, _z0=z0):
-                save({"start": k_, "z": y.tolist(), "step": len(hist) - 1})
-
+            z_init = np.asarray(resume_z, float) if resume_k == k else z0
             res = stepper.run(k, z_init, progress=bar, on_step=on_step)
             res.z0 = np.asarray(z0, float).tolist()
             done.append(res)

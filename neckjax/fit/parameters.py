@@ -113,9 +113,7 @@ class FreeParameter:
         prior_sd = d.get("prior_sd")
         if prior_sd is not None and not (isinstance(prior_sd, (int, float)) and prior_sd > 0):
             raise ValueError(f"{where}.prior_sd: must be a number > 0, got {prior_sd!r}")
-        shared = bool(d.get("shared", True))
-        if shared and not scale and name != "head_mass" and len(joints) > 1:
-            pass  # one common value for all the joints (e.g. shared damping) is allowed
+        shared = bool(d.get("shared", True))  # with scale = false: one common value (e.g. damping)
         return cls(name, joints, shared, scale, transform, bounds,
                    None if prior_sd is None else float(prior_sd), unit)
 

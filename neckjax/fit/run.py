@@ -291,7 +291,6 @@ def _plot_static(problem, z0, z_hat, out):
 
     n = len(problem.curves)
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.2), squeeze=False)
-    Mg = None
     for ax, c in zip(axes[0], problem.curves):
         Mg = np.linspace(0.0, float(c.moment.max()), 100)
         ax.errorbar(c.moment, np.rad2deg(c.angle), yerr=np.rad2deg(c.scale), fmt="o", color="k",

@@ -54,8 +54,9 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
     z = jnp.asarray(z, float)
     from neckjax.fit.objective import lenient
 
-    r_d = np.asarray(lenient(jax.jit(problem._data_residuals))(z))
-    J_d = np.asarray(lenient(jax.jit(jax.jacfwd(problem._data_residuals)))(z))
+    f = problem._data_residuals
+    J_d, r_d = lenient(jax.jit(jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)))(z)
+    J_d, r_d = np.asarray(J_d), np.asarray(r_d)
     J_p = np.asarray(jax.jacfwd(pmap.prior_residuals)(z)) if pmap.n_prior else np.zeros((0, z.size))
     n, p = r_d.size, z.size
     s2 = float(np.sum(r_d ** 2) / max(n - p, 1))
