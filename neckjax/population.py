@@ -505,7 +505,7 @@ def member_pulses(members: dict[str, np.ndarray], cfg: PopulationConfig, idx=Non
     import jax
     import jax.numpy as jnp
 
-    from neckjax.pulse import Pulse
+    from neckjax.pulse import Pulse, stack_pulses
 
     idx = np.arange(len(members["member"])) if idx is None else np.asarray(idx)
     t_end = validate_config(cfg).model.t_end
@@ -514,7 +514,7 @@ def member_pulses(members: dict[str, np.ndarray], cfg: PopulationConfig, idx=Non
         dv, dur = float(members["delta_v"][i]), float(members["duration"][i])
         sign = 1.0 if members["rear"][i] else -1.0
         pulses.append(Pulse.half_sine(sign * math.pi * dv / (2 * dur), dur, t_end=t_end, name="population"))
-    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *pulses)
+    return stack_pulses(pulses)
 
 
 # ---- execution -----------------------------------------------------------------------------

@@ -19,9 +19,57 @@ from pathlib import Path
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Float, Int
 
 G0 = 9.80665  # [m/s^2] standard gravity, for pulses given in g
+
+
+def _or_zero(x, dtype):
+    return jnp.zeros((), dtype) if x is None else jnp.asarray(x, dtype)
+
+
+MAX_LOOKUP_STEPS = 4  # more samples per table cell than this: binary search instead
+
+
+def segment_lookup(t, cells_per_sample: int = 2):
+    """Table for an O(1) search of the sample interval holding a time, on any increasing grid ``t``.
+
+    The span [t_0, t_{n-1}] is cut into ``cells_per_sample * n`` equal cells; ``lookup[c]`` is the
+    last sample at or before the (slightly widened) start of cell c, and ``steps`` is the largest
+    number of samples inside a widened cell, so that ``lookup[c]`` plus ``steps`` forward
+    comparisons finds max{i: t_i ≤ t}. Returns (lookup [int32], cells per second, steps); steps 0
+    (binary search) when a very uneven grid would need more than :data:`MAX_LOOKUP_STEPS`.
+    """
+    t = np.asarray(t, float)
+    n = t.size
+    cells = cells_per_sample * n
+    span = float(t[-1] - t[0])
+    scale = cells / span
+    start = t[0] + (np.arange(cells) - 0.01) / scale  # widened by 1 % of a cell on each side
+    end = t[0] + (np.arange(cells) + 1.01) / scale
+    lookup = np.maximum(np.searchsorted(t, start, side="right") - 1, 0)
+    inside = np.searchsorted(t, end, side="right") - 1 - lookup
+    steps = int(inside.max())
+    if steps > MAX_LOOKUP_STEPS:
+        return np.zeros(1, np.int32), np.asarray(0.0), 0
+    return lookup.astype(np.int32), np.asarray(scale), max(steps, 1)
+
+
+def stack_pulses(pulses) -> "Pulse":
+    """Stack pulses on the same grid size into one batched Pulse (for ``jax.vmap``): their static
+    lookup settings are made equal (the largest step count serves every member)."""
+    import jax
+
+    pulses = list(pulses)
+    steps = {p.lookup_steps for p in pulses}
+    common = 0 if 0 in steps else max(steps)
+    if len(steps) > 1:
+        if common == 0:
+            pulses = [dataclasses.replace(p, lookup_steps=0, lookup=np.zeros(1, np.int32),
+                                          lookup_scale=np.asarray(0.0)) for p in pulses]
+        else:
+            pulses = [dataclasses.replace(p, lookup_steps=common) for p in pulses]
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *pulses)
 
 
 class Pulse(eqx.Module):
@@ -34,8 +82,12 @@ class Pulse(eqx.Module):
     spline: Float[Array, "4 m"] = eqx.field(converter=jnp.asarray)  # cubic coefficients of theta
     kinks: Float[Array, " k"] = eqx.field(converter=jnp.asarray)  # known slope discontinuities [s]
     t_last: Float[Array, ""] = eqx.field(converter=jnp.asarray)  # last real sample [s] (before padding)
+    # O(1) segment lookup (:func:`segment_lookup`): cell -> first candidate sample, cells per second
+    lookup: Int[Array, " c"] = eqx.field(converter=lambda x: _or_zero(x, jnp.int32), default=None)
+    lookup_scale: Float[Array, ""] = eqx.field(converter=lambda x: _or_zero(x, float), default=None)
     name: str = eqx.field(static=True, default="custom")
     has_rotation: bool = eqx.field(static=True, default=False)
+    lookup_steps: int = eqx.field(static=True, default=0)  # 0: binary search instead of the table
 
     @classmethod
     def from_arrays(
@@ -101,10 +153,12 @@ class Pulse(eqx.Module):
             spline = np.concatenate([spline, flat], axis=1)
         else:
             ax_ = arrays["ax"]
+        lookup, scale, steps = segment_lookup(t_)
         return cls(
             t=t_, ax=ax_, az=az_, theta=th, spline=spline,
             kinks=np.asarray([] if kinks is None else kinks, dtype=float),
-            t_last=arrays["t"][-1], name=name, has_rotation=has_rot,
+            t_last=arrays["t"][-1], lookup=lookup, lookup_scale=scale, name=name,
+            has_rotation=has_rot, lookup_steps=steps,
         )  # fmt: skip
 
     @classmethod
@@ -151,11 +205,20 @@ class Pulse(eqx.Module):
     def _segment(self, t):
         """Index i of the sample interval [t_i, t_{i+1}] holding ``t`` (clipped to the ends).
 
-        O(log n) (``jnp.interp`` would rebuild all n slopes at every call, which dominated the cost
-        of a solver step for 3000-sample pulses).
+        O(1) with the lookup table of :func:`segment_lookup` (a binary search is ~12 dependent
+        kernels, a quarter of the vector field's cost on a CPU; ``jnp.interp`` would rebuild all n
+        slopes at every call).
         """
-        i = jnp.searchsorted(self.t, t, side="right", method="scan_unrolled") - 1
-        return jnp.clip(i, 0, self.t.shape[0] - 2)
+        n = self.t.shape[0]
+        if self.lookup_steps == 0:
+            i = jnp.searchsorted(self.t, t, side="right", method="scan_unrolled") - 1
+        else:  # table of uniform cells, then at most lookup_steps samples inside the cell
+            cells = self.lookup.shape[-1]
+            c = jnp.clip(jnp.floor((t - self.t[0]) * self.lookup_scale), 0, cells - 1)
+            i = self.lookup[c.astype(jnp.int32)]
+            for _ in range(self.lookup_steps):
+                i = i + (t >= self.t[jnp.minimum(i + 1, n - 1)]).astype(i.dtype)
+        return jnp.clip(i, 0, n - 2)
 
     def accel(self, t):
         """T1 acceleration (a_x, a_z) [m/s²] at time ``t`` [s] (linear, held outside the samples)."""

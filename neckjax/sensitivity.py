@@ -212,7 +212,7 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
         import jax
         import jax.numpy as jnp
 
-        from neckjax.pulse import Pulse
+        from neckjax.pulse import Pulse, stack_pulses
 
         X = np.asarray(X, float)
         col = lambda k: X[:, names.index(k)] if k in names else np.full(X.shape[0], base[k])  # noqa: E731
@@ -231,7 +231,7 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
         params = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *params)
         pulses = [Pulse.half_sine(math.pi * dv[i] / (2 * dur[i]), dur[i], t_end=t_end,
                                   name="population") for i in range(X.shape[0])]  # fmt: skip
-        pulses = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *pulses)
+        pulses = stack_pulses(pulses)
         out = {k: np.array(v) for k, v in fn(params, pulses).items()}
         bad = out["result"] != 0
         return {k: np.where(bad, np.nan, out[k]) for k in MAIN_CRITERIA}

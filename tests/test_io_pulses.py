@@ -236,3 +236,52 @@ def test_read_pulse_dispatch(tmp_path):
     assert p.samples()["ax"].max() == pytest.approx(27.311)
     q = read_pulse(_write(tmp_path, "p.csv", "t_ms,ax_g\n0,0\n1,1\n"))
     assert q.samples()["ax"][1] == pytest.approx(G0)
+
+
+@pytest.mark.parametrize("kind", ["uniform", "random", "clustered"])
+def test_segment_lookup_equals_binary_search(kind):
+    """The O(1) table lookup of the sample interval gives the binary search's answer on any grid,
+    including sample times themselves and times outside the samples."""
+    import jax
+    import jax.numpy as jnp
+
+    from neckjax.pulse import Pulse
+
+    rng = np.random.default_rng(3)
+    t = {"uniform": np.arange(0.0, 0.3, 1e-4),
+         "random": np.cumsum(rng.uniform(1e-5, 3e-4, 2000)),
+         "clustered": np.r_[1e-9 * np.arange(6), np.linspace(1e-3, 0.1, 100)]}[kind]  # fmt: skip
+    pulse = Pulse.from_arrays(t, np.sin(30.0 * t))
+    tp = np.asarray(pulse.t)
+    tq = np.r_[t[0] - 1.0, tp, tp[:-1] + np.diff(tp) * rng.uniform(size=tp.size - 1), tp[-1] + 1.0]
+    ref = np.clip(np.searchsorted(tp, tq, side="right") - 1, 0, tp.size - 2)
+    got = np.asarray(jax.vmap(pulse._segment)(jnp.asarray(tq)))
+    np.testing.assert_array_equal(got, ref)
+    if kind == "clustered":  # 6 samples within 5 ns of each other: binary search, not the table
+        assert pulse.lookup_steps == 0
+    else:
+        from neckjax.pulse import MAX_LOOKUP_STEPS
+
+        assert 1 <= pulse.lookup_steps <= (1 if kind == "uniform" else MAX_LOOKUP_STEPS)
+
+
+def test_stack_pulses_unifies_the_lookup():
+    import jax.numpy as jnp
+
+    from neckjax.pulse import Pulse, stack_pulses
+
+    a = Pulse.from_arrays(np.linspace(0.0, 0.1, 200), np.ones(200))
+    t = np.sort(np.r_[np.linspace(0.0, 0.1, 198), 0.05 + 1e-7, 0.05 + 2e-7])
+    b = Pulse.from_arrays(t, np.ones(200))
+    assert a.lookup_steps != b.lookup_steps
+    s = stack_pulses([a, b])
+    assert s.t.shape == (2, a.t.shape[0])
+    assert s.lookup_steps == max(a.lookup_steps, b.lookup_steps)
+    for i, p in enumerate((a, b)):
+        tq = jnp.asarray([0.0, 0.05 + 1.5e-7, 0.0999, 0.2])
+        ref = np.clip(np.searchsorted(np.asarray(p.t), np.asarray(tq), side="right") - 1, 0,
+                      p.t.shape[0] - 2)
+        import jax
+
+        one = jax.tree_util.tree_map(lambda x: x[i], s)
+        np.testing.assert_array_equal(np.asarray(jax.vmap(one._segment)(tq)), ref)

@@ -155,8 +155,10 @@ def test_neck_observed_order_rodas5p():
 
 @pytest.mark.parametrize("model, limits, rotation, muscles",
                          [("1dof", "smooth", False, "none"), ("2dof", "stop", True, "none"),
-                          ("1dof", "smooth", True, "reflex")])
-def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles):
+                          ("1dof", "smooth", True, "reflex"), ("2dof", "smooth", False, "none"),
+                          ("1dof", "stop", True, "none"), ("2dof", "smooth", True, "reflex")])
+@pytest.mark.parametrize("law, gravity", [("camacho", False), ("thesis", True)])
+def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, law, gravity):
     """HeadNeck.value_and_jacobian (implicit differentiation of A q̈ = g) == jax.jacfwd of the field."""
     from neckjax.model.dynamics import HeadNeck, initial_state
 
@@ -164,7 +166,8 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles):
     if rotation:
         t = pulse.samples()["t"]
         pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t), t=t)
-    field = HeadNeck(nj.sagittal(), pulse, model=model, limits=limits, muscles=muscles)
+    field = HeadNeck(nj.sagittal(), pulse, model=model, limits=limits, muscles=muscles, law=law,
+                     gravity=gravity)
     rng = np.random.default_rng(1)
     y0 = initial_state(model, muscles=muscles)
     y = y0 + jnp.asarray(rng.normal(scale=0.05, size=y0.shape))
@@ -199,3 +202,39 @@ def test_frozen_tangents_agree_with_exact_forward_mode():
     scale = jnp.max(jnp.abs(exact), axis=0)
     assert bool(jnp.all(scale > 0))
     np.testing.assert_array_less(jnp.max(jnp.abs(frozen - exact), axis=0), 1e-3 * scale)
+
+
+class _LinearWithJacobian:
+    """y' = λ y + sin(t), with its own value_and_jacobian that records being traced."""
+
+    traced = 0
+
+    def __init__(self, lam):
+        self.lam = lam
+
+    def __call__(self, t, y, args):
+        return self.lam * y + jnp.sin(t)
+
+    def value_and_jacobian(self, t, y, args):
+        _LinearWithJacobian.traced += 1
+        return self(t, y, args), jnp.cos(t) * jnp.ones_like(y), self.lam * jnp.eye(y.shape[0])
+
+
+@pytest.mark.parametrize("t0, t1, own", [(0.0, 1.0, True), (1.0, 0.0, True), (1.0, 0.0, False)])
+def test_rodas_uses_the_fields_own_jacobian_inside_diffeqsolve(t0, t1, own):
+    """diffeqsolve hands solvers wrapped terms (time direction); the field's value_and_jacobian must
+    still be found through them, and backward solves (stable here: λ > 0 backwards in time) are
+    right with and without it."""
+    lam = -200.0 if t1 > t0 else 200.0
+    field = _LinearWithJacobian(lam) if own else (lambda t, y, args: lam * y + jnp.sin(t))
+    _LinearWithJacobian.traced = 0
+    y0 = jnp.array([1.0, -2.0])
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field), Rodas5P(), t0, t1, 1e-3 * np.sign(t1 - t0), y0,
+        stepsize_controller=diffrax.PIDController(rtol=1e-9, atol=1e-11), max_steps=10_000,
+    )  # fmt: skip
+    assert (_LinearWithJacobian.traced > 0) == own
+    # closed form: y = e^{λ(t-t0)} (y0 - p(t0)) + p(t), p(t) = (λ sin t + cos t)/(-(1 + λ²))
+    p = lambda t: -(lam * np.sin(t) + np.cos(t)) / (1.0 + lam**2)  # noqa: E731
+    exact = np.exp(lam * (t1 - t0)) * (np.asarray(y0) - p(t0)) + p(t1)
+    np.testing.assert_allclose(np.asarray(sol.ys[-1]), exact, rtol=1e-7, atol=1e-10)

@@ -46,6 +46,8 @@ MODELS = ("1dof", "2dof")
 
 _IDX = np.arange(N_LINKS)
 _MAXIDX = np.maximum.outer(_IDX, _IDX)
+_T = np.eye(N_LINKS) - np.eye(N_LINKS, k=-1)  # incidence: φ = T (θ - θ0)
+_TT = _T.T
 
 
 def n_coords(model: str) -> int:
@@ -241,12 +243,18 @@ class HeadNeck(eqx.Module):
     def value_and_jacobian(self, t, y, args=None):
         """(f, ∂f/∂t, ∂f/∂y) at (t, y), for the Rosenbrock solvers (:mod:`neckjax.solvers`).
 
-        Implicit differentiation of A(y) q̈ = g(t, y) instead of forward mode through the linear
-        solve: ∂q̈/∂x = A⁻¹ (∂g/∂x − (∂A/∂x) q̈), where the bracket is the forward-mode derivative of
-        the residual g − A q̈ at fixed q̈ (element-wise work only), and one LU of A serves f and all
-        columns. The trailing states (energy quadratures, muscle states) do not depend on q̈. Equal
-        to ``jax.jacfwd`` of ``__call__`` to round-off (tested).
+        Passive neck: the closed-form Jacobian (:meth:`_passive_jacobian`). With muscles: implicit
+        differentiation of A(y) q̈ = g(t, y) with forward mode for the residual (:meth:`_ad_jacobian`).
+        Both equal ``jax.jacfwd`` of ``__call__`` to round-off (tested).
         """
+        if self.muscles == "none":
+            return self._passive_jacobian(t, y)
+        return self._ad_jacobian(t, y)
+
+    def _ad_jacobian(self, t, y):
+        """∂q̈/∂x = A⁻¹ (∂g/∂x − (∂A/∂x) q̈), where the bracket is the forward-mode derivative of the
+        residual g − A q̈ at fixed q̈ (element-wise work only), and one LU of A serves f and all
+        columns. The trailing states (energy quadratures, muscle states) do not depend on q̈."""
         n = n_coords(self.model)
         A, g, p_in, p_diss, ddbeta, kin = self._terms(t, y)
         lu = jax.scipy.linalg.lu_factor(A)
@@ -264,6 +272,141 @@ class HeadNeck(eqx.Module):
         R = R.at[:N_LINKS, 0].add(-b_t)  # q̈_rel = q̈_lab - β̈(t)
         if self.model == "2dof":
             R = R.at[N_LINKS:].divide(L_SCALE)
+        top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
+        full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
+        return f, full[:, 0], full[:, 1:]
+
+    def _passive_jacobian(self, t, y):
+        """Closed-form (f, ∂f/∂t, ∂f/∂y) of the passive model (no muscle states).
+
+        With M_c = μ∘cos(Θ_k−Θ_j), M_s = μ∘sin(Θ_k−Θ_j) and u fixed, ∂(M_c u)/∂Θ = −diag(M_s u) +
+        M_s diag(u) and ∂(M_s u)/∂Θ = diag(M_c u) − M_c diag(u); every term of the residual
+        ρ = Q − h − A q̈ (at fixed q̈) is of the form diag(l)^{0,1} M_{c,s} (l^{0,1} ∘ u), so its
+        Jacobian with respect to Θ, l, Θ̇, l̇ is a handful of 8×8 products (spec ``mbd.md`` §2). The
+        joint moments are element-wise in (φ, φ̇), so ∂(Tᵀτ)/∂Δθ = Tᵀ diag(∂τ/∂φ) T (tridiagonal)
+        with the diagonal from one forward-mode pass. ∂f/∂t enters through the pulse (ȧ, and β̇,
+        β̈, β⃛ of the T1 rotation). About 8× cheaper than forward mode over all states at 2-DOF.
+        """
+        p = self.params
+        two = self.model == "2dof"
+        st = unpack(y, self.model)
+        one = jnp.ones_like(t)
+        (ax, az, beta, dbeta, ddbeta), (ax_t, az_t, beta_t, dbeta_t, ddbeta_t) = jax.jvp(
+            self.base, (t,), (one,))
+        Theta = p.theta0 + st.dtheta + beta
+        w = st.theta_dot + dbeta
+        l = p.length + st.ext
+        v = st.ext_dot
+        phi, phi_dot = joint_angles(st.dtheta), joint_angles(st.theta_dot)
+        ones = jnp.ones_like(phi)
+
+        def tau_fn(a, b):
+            return joint_moment(a, b, p, self.law, self.limits)
+
+        tau, tau_phi = jax.jvp(lambda a: tau_fn(a, phi_dot), (phi,), (ones,))
+        tau_phid = jax.jvp(lambda b: tau_fn(phi, b), (phi_dot,), (ones,))[1]
+        c_gate, c_gate_phi = jax.jvp(
+            lambda a: stiffness.limit_damping(a, p, self.limits), (phi,), (ones,))
+
+        mu_d = tail_masses(p.mass)
+        mu = mu_d[_MAXIDX]
+        dd = Theta[:, None] - Theta[None, :]
+        Mc, Ms = mu * jnp.cos(dd), mu * jnp.sin(dd)
+        sn, cs = jnp.sin(Theta), jnp.cos(Theta)
+        L = l[:, None]  # row scaling diag(l) ·
+        diag = jnp.diag
+
+        def d_mc(u):  # ∂(M_c u)/∂Θ
+            return Ms * u[None, :] - diag(Ms @ u)
+
+        def d_ms(u):  # ∂(M_s u)/∂Θ
+            return diag(Mc @ u) - Mc * u[None, :]
+
+        u1 = l * w**2
+        Q_t = mu_d * l * (ax * cs + az * sn)
+        h_t = l * (Ms @ u1)
+        A_tt = Mc * (L * l[None, :]) + diag(p.inertia)
+        if not two:
+            A, g = A_tt, Q_t - h_t - transpose_incidence(tau)
+        else:
+            u2 = 2.0 * w * v
+            h_t = h_t + l * (Mc @ u2)
+            Q_l = mu_d * (ax * sn - az * cs)
+            h_l = -(Mc @ u1) + Ms @ u2
+            A_tl = -L * Ms
+            A = jnp.block([[A_tt, A_tl], [A_tl.T, Mc]])
+            g = jnp.concatenate([Q_t - h_t - transpose_incidence(tau),
+                                 Q_l - h_l - (p.k_axial * st.ext + p.c_axial * v)])
+        lu = jax.scipy.linalg.lu_factor(A)
+        qdd = jax.scipy.linalg.lu_solve(lu, g)
+        alpha = qdd[:N_LINKS]
+        la = l * alpha
+        dQt_dTh = mu_d * l * (az * cs - ax * sn)  # diagonal
+        # theta rows of ρ = Q - h - A q̈ (inertial part), columns Θ and Θ̇
+        D_tT = diag(dQt_dTh) - L * d_ms(u1) - L * d_mc(la)
+        D_tw = -L * Ms * (2.0 * l * w)[None, :]
+        if two:
+            lam = qdd[N_LINKS:]
+            dQl_dTh = mu_d * (ax * cs + az * sn)  # = ∂Q_t/∂l, diagonal
+            D_tT = D_tT - L * d_mc(u2) + L * d_ms(lam)
+            D_tw = D_tw - L * Mc * (2.0 * v)[None, :]
+            D_tl = (diag(dQl_dTh - Ms @ u1 - Mc @ u2 - Mc @ la + Ms @ lam)
+                    - L * Ms * (w**2)[None, :] - L * Mc * alpha[None, :])
+            D_tv = -L * Mc * (2.0 * w)[None, :]
+            D_lT = diag(dQl_dTh) + d_mc(u1) - d_ms(u2) - d_ms(la) - d_mc(lam)
+            D_ll = Mc * (w**2)[None, :] - Ms * alpha[None, :] - diag(p.k_axial * ones)
+            D_lw = Mc * (2.0 * l * w)[None, :] - Ms * (2.0 * v)[None, :]
+            D_lv = -Ms * (2.0 * w)[None, :] - diag(p.c_axial * ones)
+        # joint moments: Tᵀ diag(∂τ) T
+        K_phi = _TT @ (tau_phi[:, None] * _T)
+        K_phid = _TT @ (tau_phid[:, None] * _T)
+        # ∂ρ/∂t: β shifts every Θ, β̇ every Θ̇, and the pulse acceleration enters Q
+        r_t = D_tT @ (beta_t * ones) + D_tw @ (dbeta_t * ones) + mu_d * l * (ax_t * cs + az_t * sn)
+        if not two:
+            r_y = jnp.concatenate([D_tT - K_phi, D_tw - K_phid], axis=1)
+        else:
+            r_t = jnp.concatenate([r_t, D_lT @ (beta_t * ones) + D_lw @ (dbeta_t * ones)
+                                   + mu_d * (ax_t * sn - az_t * cs)])
+            r_y = jnp.block([
+                [D_tT - K_phi, L_SCALE * D_tl, D_tw - K_phid, L_SCALE * D_tv],
+                [D_lT, L_SCALE * D_ll, D_lw, L_SCALE * D_lv],
+            ])  # fmt: skip
+        r_e = jnp.zeros((r_y.shape[0], 2), y.dtype)  # nothing depends on the energy states
+        R = jax.scipy.linalg.lu_solve(lu, jnp.concatenate([r_t[:, None], r_y, r_e], axis=1))
+        R = R.at[:N_LINKS, 0].add(-ddbeta_t)  # q̈_rel = q̈_lab - β̈(t)
+
+        # energy quadratures: P_diss = Σ (c + c_gate) φ̇² + Σ c_e l̇², P_in = q̇_labᵀ Q − β̇ τ_1
+        gate = p.c_rot + c_gate
+        p_diss = jnp.sum(gate * phi_dot**2)
+        dpd_dth = transpose_incidence(c_gate_phi * phi_dot**2)
+        dpd_dw = transpose_incidence(2.0 * gate * phi_dot)
+        p_in = w @ Q_t - dbeta * tau[0]
+        dpi_dTh = w * dQt_dTh
+        dpi_dw = Q_t
+        e1 = jnp.zeros_like(phi).at[0].set(1.0)
+        dpi_dth = dpi_dTh - dbeta * tau_phi[0] * e1
+        dpi_dthd = dpi_dw - dbeta * tau_phid[0] * e1
+        pin_t = beta_t * jnp.sum(dpi_dTh) + dbeta_t * jnp.sum(dpi_dw) - dbeta_t * tau[0]
+        pin_t = pin_t + w @ (mu_d * l * (ax_t * cs + az_t * sn))
+        zero = jnp.zeros_like(phi)
+        if not two:
+            e_y = jnp.stack([jnp.concatenate([dpd_dth, dpd_dw]),
+                             jnp.concatenate([dpi_dth, dpi_dthd])])
+        else:
+            p_diss = p_diss + jnp.sum(p.c_axial * v**2)
+            p_in = p_in + v @ Q_l
+            dpi_dth = dpi_dth + v * dQl_dTh
+            pin_t = (pin_t + beta_t * jnp.sum(v * dQl_dTh)
+                     + v @ (mu_d * (ax_t * sn - az_t * cs)))
+            e_y = jnp.stack([
+                jnp.concatenate([dpd_dth, zero, dpd_dw, L_SCALE * 2.0 * p.c_axial * v]),
+                jnp.concatenate([dpi_dth, L_SCALE * w * dQl_dTh, dpi_dthd, L_SCALE * Q_l]),
+            ])  # fmt: skip
+            R = R.at[N_LINKS:].divide(L_SCALE)
+        e_y = jnp.concatenate([e_y, jnp.zeros((2, 2), y.dtype)], axis=1)
+        e_t = jnp.stack([jnp.zeros_like(pin_t), pin_t])
+        f = self._assemble(y, qdd.at[:N_LINKS].add(-ddbeta), jnp.stack([p_diss, p_in]))
+        n = n_coords(self.model)
         top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
         full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
         return f, full[:, 0], full[:, 1:]

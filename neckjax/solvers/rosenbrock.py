@@ -227,6 +227,30 @@ def _solve(lu, b, how: str):
     return _lu_solve_unrolled(lu, b)
 
 
+def _field_value_and_jacobian(terms):
+    """The vector field's own ``value_and_jacobian`` behind diffrax's term wrappers, or None.
+
+    ``diffeqsolve`` hands solvers ``WrapTerm(term, d)``: for a backward solve (d = −1) the solver
+    runs in τ = −t, where dy/dτ = d F(d τ, y); so f = d F, ∂f/∂τ = F_t, ∂f/∂y = d J.
+    """
+    direction = 1
+    term = terms
+    while hasattr(term, "term") and hasattr(term, "direction"):  # diffrax WrapTerm
+        direction = direction * term.direction
+        term = term.term
+    if not isinstance(term, diffrax.ODETerm):
+        return None
+    field = term.vector_field
+    if not hasattr(field, "value_and_jacobian"):
+        return None
+
+    def vaj(t, y, args):
+        f, f_t, J = field.value_and_jacobian(t * direction, y, args)
+        return direction * f, f_t, direction * J
+
+    return vaj
+
+
 class _Rodas(diffrax.AbstractAdaptiveSolver):
     """Shared step of the Rodas solvers (see the module docstring)."""
 
@@ -266,16 +290,20 @@ class _Rodas(diffrax.AbstractAdaptiveSolver):
         h = t1 - t0
         dtype = y0.dtype
 
+        # dy/dt in the solver's time: the term's control over the step is (t1 - t0) times this
+        # factor (-1 for diffrax's time-reversed solves, 1 otherwise)
+        sign = terms.contr(t0, t1) / h
+
         def f(t, y):
-            return terms.vf(t, y, args)
+            return sign * terms.vf(t, y, args)
 
         def f2(t, y):
             out = f(t, y)
             return out, out
 
-        field = getattr(terms, "vector_field", None)
-        if hasattr(field, "value_and_jacobian"):
-            f0, f_t, J = field.value_and_jacobian(t0, y0, args)
+        vaj = _field_value_and_jacobian(terms)
+        if vaj is not None:
+            f0, f_t, J = vaj(t0, y0, args)
         else:
             (f_t, J), f0 = jax.jacfwd(f2, argnums=(0, 1), has_aux=True)(t0, y0)
         if self.frozen_jacobian_tangents:
@@ -301,11 +329,17 @@ class _Rodas(diffrax.AbstractAdaptiveSolver):
             M = (sigma * jnp.eye(n_y - n, dtype=dtype) - Jw).at[:, :n].add(-Jq / sigma)
             lu = _factor(M, self.linear_solver)
 
+            # The stage solves as one product with the full inverse map P = W⁻¹ (built from the
+            # reduced inverse): one kernel per stage instead of ~5 (permute, 2 triangular solves,
+            # the elimination of k_q); measured 5-7 % faster per step at 1-DOF, and a batched
+            # matrix-vector product vectorises under vmap where LAPACK solves do not.
+            Minv = _solve(lu, jnp.eye(n_y - n, dtype=dtype), self.linear_solver)
+            G = Minv @ Jq / sigma
+            eye = jnp.eye(n, dtype=dtype)
+            P = jnp.block([[(eye + G[:n]) / sigma, Minv[:n] / sigma], [G, Minv]])
+
             def wsolve(r):
-                rq, rw = r[:n], r[n:]
-                kw = _solve(lu, rw + Jq @ rq / sigma, self.linear_solver)
-                kq = (rq + kw[:n]) / sigma
-                return jnp.concatenate([kq, kw])
+                return P @ r
 
         # Stages 2..s in a loop: the vector field is traced twice instead of s times (compile
         # 19 s instead of 25 s at 1-DOF; the unrolled form was no faster to run).
