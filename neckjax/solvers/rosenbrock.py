@@ -21,9 +21,15 @@ J_zz]]. Eliminating k_q = (r_q + k_v)/σ (σ = 1/(hγ)) leaves an (n+m)×(n+m) s
 8+2 = 10 unknowns instead of 18 for the 1-DOF neck (18 instead of 34 for 2-DOF). Pass
 ``second_order=n`` to use it; the solver trusts that d(y[:n])/dt == y[n:2n].
 
-**Linear algebra.** ``linear_solver="lapack"`` uses LAPACK getrf/getrs (fastest for one solve on a
-CPU); ``"unrolled"`` is Gaussian elimination with partial pivoting written as element-wise array
-operations, which vectorise across a ``jax.vmap`` batch (LAPACK calls run one matrix at a time there).
+**Linear algebra.** The reduced matrix is factorised once per step (``linear_solver="lapack"``:
+LAPACK getrf, fastest for one solve on a CPU; ``"unrolled"``: Gaussian elimination with partial
+pivoting written as element-wise array operations, which vectorise across a ``jax.vmap`` batch where
+LAPACK calls run one matrix at a time), inverted, and the full map W⁻¹ is assembled from the reduced
+inverse, so every stage solve is one matrix-vector product.
+
+**The field's own Jacobian.** A vector field with a ``value_and_jacobian(t, y, args)`` method is
+asked for (f, ∂f/∂t, ∂f/∂y) instead of forward-mode AD; it is found behind diffrax's ``WrapTerm``
+(``diffeqsolve`` wraps every term for the time direction).
 
 Tableau: Rodas5P, Steinebach G. (2023) "Construction of Rosenbrock-Wanner method Rodas5P and numerical
 benchmarks within the Julia Differential Equations package", BIT Numer Math 63:27
