@@ -153,11 +153,23 @@ def test_neck_observed_order_rodas5p():
     assert np.all(rates > 4.5), (errs, rates)
 
 
-@pytest.mark.parametrize("model, limits, rotation, muscles",
-                         [("1dof", "smooth", False, "none"), ("2dof", "stop", True, "none"),
-                          ("1dof", "smooth", True, "reflex"), ("2dof", "smooth", False, "none"),
-                          ("1dof", "stop", True, "none"), ("2dof", "smooth", True, "reflex")])
-@pytest.mark.parametrize("law, gravity", [("camacho", False), ("thesis", True)])
+_SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("model, limits, rotation, muscles, law, gravity", [
+    ("1dof", "smooth", False, "none", "camacho", False),
+    ("2dof", "stop", True, "none", "camacho", False),
+    ("1dof", "smooth", True, "reflex", "camacho", False),
+    ("2dof", "smooth", True, "none", "thesis", True),
+    pytest.param("2dof", "smooth", False, "none", "camacho", False, marks=_SLOW),
+    pytest.param("1dof", "stop", True, "none", "camacho", False, marks=_SLOW),
+    pytest.param("2dof", "smooth", True, "reflex", "camacho", False, marks=_SLOW),
+    pytest.param("1dof", "smooth", False, "none", "thesis", True, marks=_SLOW),
+    pytest.param("2dof", "stop", True, "none", "thesis", True, marks=_SLOW),
+    pytest.param("1dof", "smooth", True, "reflex", "thesis", True, marks=_SLOW),
+    pytest.param("1dof", "stop", True, "none", "thesis", True, marks=_SLOW),
+    pytest.param("2dof", "smooth", True, "reflex", "thesis", True, marks=_SLOW),
+])  # fmt: skip
 def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, law, gravity):
     """HeadNeck.value_and_jacobian (implicit differentiation of A q̈ = g) == jax.jacfwd of the field."""
     from neckjax.model.dynamics import HeadNeck, initial_state
@@ -172,9 +184,9 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, la
     y0 = initial_state(model, muscles=muscles)
     y = y0 + jnp.asarray(rng.normal(scale=0.05, size=y0.shape))
     t = jnp.asarray(0.043)
-    f, f_t, J = field.value_and_jacobian(t, y)
-    (f_t_ad, J_ad), f_ad = jax.jacfwd(lambda t, y: (field(t, y), field(t, y)), argnums=(0, 1),
-                                      has_aux=True)(t, y)
+    f, f_t, J = jax.jit(lambda t, y: field.value_and_jacobian(t, y))(t, y)
+    (f_t_ad, J_ad), f_ad = jax.jit(jax.jacfwd(lambda t, y: (field(t, y), field(t, y)),
+                                              argnums=(0, 1), has_aux=True))(t, y)
     np.testing.assert_allclose(f, f_ad, rtol=1e-12, atol=1e-9)
     scale = float(jnp.max(jnp.abs(J_ad)))
     np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-11 * scale)
