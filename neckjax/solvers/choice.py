@@ -65,8 +65,8 @@ def make_controller(name: str | None, rtol: float, atol: float, kinks=None):
 
 def sensitivity_solver(name: str | None, model: str):
     """The solver for forward-mode Jacobians (fits): for the Rodas names, the same method with the
-    tangents propagated through a frozen W = I/(hγ) − J (no second derivatives of the field; 2.3
-    plain solves for 4 parameters instead of 4.3, and agreeing with the exact discrete tangents to
+    tangents propagated through a frozen W = I/(hγ) − J (no second derivatives of the field; 3.45
+    plain solves for 4 parameters instead of 4.1, measured 2026-12-16, and agreeing with the exact discrete tangents to
     ~1e-4 relative on the rear case at rtol 1e-5). Other names are returned unchanged."""
     from neckjax.model.dynamics import n_coords
 
