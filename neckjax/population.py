@@ -502,9 +502,6 @@ def member_params(nominal, members: dict[str, np.ndarray], cfg: PopulationConfig
 
 def member_pulses(members: dict[str, np.ndarray], cfg: PopulationConfig, idx=None):
     """Batched half-sine ``Pulse`` (peak π Δv / 2T, + forward for rear impacts) for ``idx``."""
-    import jax
-    import jax.numpy as jnp
-
     from neckjax.pulse import Pulse, stack_pulses
 
     idx = np.arange(len(members["member"])) if idx is None else np.asarray(idx)
