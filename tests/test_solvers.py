@@ -193,6 +193,38 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, la
     np.testing.assert_allclose(f_t, f_t_ad, rtol=1e-9, atol=1e-11 * float(jnp.max(jnp.abs(f_t_ad))))
 
 
+def test_field_jacobian_is_differentiable_in_the_parameters():
+    """Reverse mode through the closed-form (f, J, ∂f/∂t) with respect to a parameter and a pulse
+    scale equals central differences: the Rodas gradients of a solve depend on it (a Cholesky
+    variant passed the value test above but gave wrong gradients, caught by the design FD test)."""
+    import equinox as eqx
+
+    from neckjax.model.dynamics import HeadNeck, initial_state
+
+    pulse = nj.builtin("rear-32kmh").pulse
+    t_s = pulse.samples()["t"]
+    pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t_s), t=t_s)
+    p0 = nj.sagittal()
+    y0 = initial_state("2dof")
+    y = y0 + jnp.asarray(np.random.default_rng(2).normal(scale=0.05, size=y0.shape))
+    t = jnp.asarray(0.043)
+    w = np.random.default_rng(5)
+    WJ, Wt, Wf = (jnp.asarray(w.normal(size=s)) for s in ((y.size, y.size), (y.size,), (y.size,)))
+
+    def g(z):
+        p = eqx.tree_at(lambda q: q.mass, p0, p0.mass * z[0])
+        field = HeadNeck(p, eqx.tree_at(lambda q: q.ax, pulse, pulse.ax * z[1]), model="2dof")
+        f, f_t, J = field.value_and_jacobian(t, y)
+        return jnp.sum(WJ * J) + jnp.sum(Wt * f_t) + jnp.sum(Wf * f)
+
+    z = jnp.ones(2)
+    grad = np.asarray(jax.jit(jax.grad(g))(z))
+    gj = jax.jit(g)
+    h = 1e-6
+    fd = [(float(gj(z.at[i].add(h))) - float(gj(z.at[i].add(-h)))) / (2 * h) for i in range(2)]
+    np.testing.assert_allclose(grad, fd, rtol=1e-5)
+
+
 def test_frozen_tangents_agree_with_exact_forward_mode():
     """Forward-mode Jacobian of head x with respect to 2 parameter factors (rear case, 0-60 ms):
     tangents through a frozen W agree with the exact discrete tangents to 1e-3 of the column scale."""

@@ -50,27 +50,6 @@ _T = np.eye(N_LINKS) - np.eye(N_LINKS, k=-1)  # incidence: φ = T (θ - θ0)
 _TT = _T.T
 
 
-@jax.custom_jvp
-def spd_solve(A, b):
-    """x = A⁻¹ b for the symmetric positive definite mass matrix A (Cholesky).
-
-    The JVP reuses the factor, dx = A⁻¹ (db − dA x), instead of differentiating the factorisation
-    (forward mode through ``cho_factor`` is ~100× slower than through ``jnp.linalg.solve`` when
-    batched on a CPU; this is as cheap as solve's). Measured 2.2 vs 2.8 µs (8×8) and 3.6 vs 6.8 µs
-    (16×16) per solve against ``jnp.linalg.solve`` inside a compiled loop.
-    """
-    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(A), b)
-
-
-@spd_solve.defjvp
-def _spd_solve_jvp(primals, tangents):
-    A, b = primals
-    dA, db = tangents
-    c = jax.scipy.linalg.cho_factor(A)
-    x = jax.scipy.linalg.cho_solve(c, b)
-    return x, jax.scipy.linalg.cho_solve(c, db - dA @ x)
-
-
 def n_coords(model: str) -> int:
     if model not in MODELS:
         raise ValueError(f"unknown model {model!r}; expected one of {MODELS}")
@@ -241,7 +220,9 @@ class HeadNeck(eqx.Module):
     def dynamics(self, t, y):
         """Return (q̈_rel, power terms, kinematic pieces) at (t, y)."""
         A, g, p_in, p_diss, ddbeta, kin = self._terms(t, y)
-        qdd_lab = spd_solve(A, g)
+        # LU, not Cholesky: reverse mode through jax.scipy.linalg's Cholesky gave wrong gradients
+        # of the solve (design FD test, 2026-12-16), and its batched JVP is slow.
+        qdd_lab = jnp.linalg.solve(A, g)
         qdd_rel = qdd_lab.at[:N_LINKS].add(-ddbeta)
         return qdd_rel, p_in, p_diss, dict(kin, qdd_lab=qdd_lab)
 
@@ -357,8 +338,8 @@ class HeadNeck(eqx.Module):
             A = jnp.block([[A_tt, A_tl], [A_tl.T, Mc]])
             g = jnp.concatenate([Q_t - h_t - transpose_incidence(tau),
                                  Q_l - h_l - (p.k_axial * st.ext + p.c_axial * v)])
-        chol = jax.scipy.linalg.cho_factor(A)
-        qdd = jax.scipy.linalg.cho_solve(chol, g)
+        lu = jax.scipy.linalg.lu_factor(A)  # LU: see dynamics() on Cholesky
+        qdd = jax.scipy.linalg.lu_solve(lu, g)
         alpha = qdd[:N_LINKS]
         la = l * alpha
         dQt_dTh = mu_d * l * (az * cs - ax * sn)  # diagonal
@@ -392,7 +373,7 @@ class HeadNeck(eqx.Module):
                 [D_lT, L_SCALE * D_ll, D_lw, L_SCALE * D_lv],
             ])  # fmt: skip
         r_e = jnp.zeros((r_y.shape[0], 2), y.dtype)  # nothing depends on the energy states
-        R = jax.scipy.linalg.cho_solve(chol, jnp.concatenate([r_t[:, None], r_y, r_e], axis=1))
+        R = jax.scipy.linalg.lu_solve(lu, jnp.concatenate([r_t[:, None], r_y, r_e], axis=1))
         R = R.at[:N_LINKS, 0].add(-ddbeta_t)  # q̈_rel = q̈_lab - β̈(t)
 
         # energy quadratures: P_diss = Σ (c + c_gate) φ̇² + Σ c_e l̇², P_in = q̇_labᵀ Q − β̇ τ_1
