@@ -151,9 +151,15 @@ else:
 # dynamics and saturation at the maximum flexor/extensor moments (Fice et al. 2014: 30 / 51 N m).
 # Every gain, delay and time constant is a `NeckParams` leaf. `fits/nbdl15g_frontal_active.toml`
 # fits the passive factors above together with the vestibular gains, the delay and the extensor
-# strength (priors toward the literature values).
+# strength (priors toward the literature values), the lower/upper neck flexion limits, and the
+# volunteers' geometry: one factor on the link lengths and the initial angle of the head link
+# (neck length and head posture are not in the data). Its residuals come from every volunteer's
+# own T1 input against the corridor (`inputs = "subjects"`, one vmapped solve of 7): the corridor
+# is the spread of the responses to the individual inputs, and for a nonlinear model the response
+# to the mean input is not the mean response.
 #
-# With `SMOKE=1` only the literature defaults are simulated (one active solve); the full run fits.
+# With `SMOKE=1` only the literature defaults are simulated (one active solve); the full run fits
+# (about 5 minutes on a 2-core CPU).
 
 # %%
 active0 = experiments.simulate_experiment(exp, nj.sagittal(), rtol=1e-5, atol=1e-7,

@@ -71,6 +71,19 @@ def test_nbdl_frame_and_neck_angle(nbdl):
     assert np.all(hr.lower <= hr.upper)
 
 
+def test_nbdl_volunteers_inside_their_own_corridor(nbdl):
+    """Scale of the per-volunteer target (neckjax.fit.validation): a volunteer's own curve lies
+    inside the mean +- 1 SD corridor of the 7 for a fraction of the 0-200 ms samples near the
+    normal 68 % (measured: x .70, z .68, rotation .71, neck angle .69)."""
+    ts = np.arange(0.0, 0.2 + 1e-9, 0.002)
+    for name in ("head_x", "head_z", "head_rot", "head_rot_t1"):
+        ch = nbdl.channel(name)
+        assert len(ch.subjects) == 7, name
+        frac = [ch.corridor.fraction_inside(ts, np.interp(ts, t, y)) for t, y in ch.subjects]
+        assert 0.6 < np.mean(frac) < 0.8, (name, frac)
+        assert min(frac) < 0.5 < max(frac), (name, frac)  # some volunteers are mostly outside
+
+
 def test_stemper_documented_facts():
     e = E.load("stemper2004-1.8")
     t, ax = e.pulse.samples()["t"], e.pulse.samples()["ax"]

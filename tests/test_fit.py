@@ -172,6 +172,47 @@ def test_loss_gradient_matches_finite_differences(small_dynamic_problem):
         np.testing.assert_allclose(J[:, i], fd_r, rtol=1e-5, atol=1e-6 * np.abs(J[:, i]).max())
 
 
+def test_subject_inputs_vmap_equals_loop(small_dynamic_problem):
+    """``inputs = "subjects"``: one vmapped solve over the subjects' own inputs gives the residuals
+    (and forward-mode Jacobian) of one single-input problem per subject, each with weight 1/n."""
+    import dataclasses
+
+    prob = small_dynamic_problem
+    fe = prob.experiments[0]
+    p0 = fe.experiment.pulse
+    pulses = {"a": p0, "b": dataclasses.replace(p0, ax=0.8 * p0.ax, name="other")}
+    kw = dict(rtol=1e-8, atol=1e-10, max_steps=6001, dt0=2e-5, solver=diffrax.Tsit5(),
+              stepsize_controller=diffrax.ConstantStepSize())
+    batched = DynamicProblem(prob.pmap, [FitExperiment.with_subjects(fe.experiment, fe.ts,
+                                                                     fe.targets, pulses)], **kw)
+    assert batched.n_data == 2 * prob.n_data
+    assert [t.experiment for t in batched.targets][::2] == ["toy[a]", "toy[b]"]
+    z = jnp.asarray(prob.pmap.z0() + np.array([0.2, -0.1]))
+    n_prior = z.size - 1  # c_rot has a prior
+    loop_r, loop_J = [], []
+    for pulse in pulses.values():
+        exp = dataclasses.replace(fe.experiment, pulse=pulse)
+        single = DynamicProblem(prob.pmap, [FitExperiment(exp, fe.ts, fe.targets)], **kw)
+        loop_r.append(np.asarray(single._data_residuals(z)) / math.sqrt(2))
+        loop_J.append(np.asarray(jax.jacfwd(single._data_residuals)(z)) / math.sqrt(2))
+    r = np.asarray(jax.jit(batched.residuals)(z))
+    J = np.asarray(jax.jit(jax.jacfwd(batched.residuals))(z))
+    np.testing.assert_allclose(r[:-n_prior], np.concatenate(loop_r), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(J[:-n_prior], np.concatenate(loop_J), rtol=1e-8, atol=1e-10)
+    assert np.abs(loop_r[0] - loop_r[1]).max() > 0.1  # the two inputs give different responses
+
+
+def test_subject_inputs_only_where_available():
+    raw = _raw("nbdl15g_frontal.toml")
+    raw["experiments"][0]["inputs"] = "each"
+    with pytest.raises(ValueError, match=r"experiments\[0\]\.inputs"):
+        validate(raw, "bad.toml")
+    raw = _raw("stemper2004_rear.toml")
+    raw["experiments"][0]["inputs"] = "subjects"
+    with pytest.raises(ValueError, match="nbdl15g"):
+        validate(raw, "bad.toml")
+
+
 # ---- covariance against linear least squares ------------------------------------------------
 class _Linear:
     """r = (A v - b) with v = exp(z): the covariance of z follows from the linear theory."""

@@ -11,7 +11,11 @@ Experiment entries:
 * a named experiment of :mod:`neckjax.experiments` (``nbdl15g``, ``stemper2004-1.8``,
   ``kang2018-frontal``, ``kang2018-lateral``) with ``channels = {name = weight}`` and an optional
   ``window = [t0, t1]`` [s]; or ``name = "FILE.toml"``, an experiment file
-  (:mod:`neckjax.experiment_file`) relative to the fit file;
+  (:mod:`neckjax.experiment_file`) relative to the fit file. ``inputs = "subjects"`` (``nbdl15g``)
+  simulates every volunteer on their own T1 input and compares each response with the corridor,
+  each with weight 1/n (the default ``"mean"`` simulates the point-wise mean input once): the
+  corridor is the spread of the responses to the individual inputs, and for a nonlinear model the
+  response to the mean input is not the mean response;
 * ``name = "synthetic"``: data simulated from a known truth (``truth = {field = factor}`` on the
   nominal set) plus white noise (``noise``: SD as a fraction of each channel's peak |value|,
   ``seed``), on the input of ``source`` (a built-in case or a named experiment); the corridor is
@@ -49,8 +53,10 @@ SECTIONS = {
     "uncertainty": {"enabled": True, "profile": [], "profile_points": 7, "profile_span": 3.0},
     "validation": {"nbdl_subjects": False},
 }
-EXPERIMENT_KEYS = {"name", "channels", "window", "source", "truth", "noise", "seed", "levels",
-                   "branches"}
+EXPERIMENT_KEYS = {"name", "channels", "window", "inputs", "source", "truth", "noise", "seed",
+                   "levels", "branches"}
+#: experiments whose volunteers' own T1 inputs are available (``inputs = "subjects"``)
+SUBJECT_INPUTS = {"nbdl15g": "nbdl15g_subject_pulses"}
 STATIC_LEVELS = {"O-C2": ("C0-C1", "C1-C2"), "C4-C5": ("C4-C5",), "C6-C7": ("C6-C7",)}
 
 
@@ -221,10 +227,18 @@ def _validate_experiment(src, where, e, kind):
         if name not in ex.NAMES and not str(name).endswith(".toml"):  # or an experiment file
             raise _err(src, f"{where}.name", f"unknown experiment {name!r}; one of "
                        f"{list(ex.NAMES) + ['synthetic']}")
-        extra = set(e) - {"name", "channels", "window"}
+        extra = set(e) - {"name", "channels", "window", "inputs"}
         if extra:
             raise _err(src, f"{where}.{sorted(extra)[0]}", "only for name = 'synthetic'")
+        inputs = e.setdefault("inputs", "mean")
+        if inputs not in ("mean", "subjects"):
+            raise _err(src, f"{where}.inputs", f"'mean' or 'subjects', got {inputs!r}")
+        if inputs == "subjects" and name not in SUBJECT_INPUTS:
+            raise _err(src, f"{where}.inputs", f"per-subject inputs are available for "
+                       f"{sorted(SUBJECT_INPUTS)} only, not {name!r}")
     else:
+        if "inputs" in e:
+            raise _err(src, f"{where}.inputs", "not a key of synthetic data (they have one input)")
         if "source" not in e:
             raise _err(src, f"{where}.source", "synthetic data need a source input (a built-in "
                        "case such as 'rear-32kmh' or an experiment name)")
@@ -422,7 +436,11 @@ def build_problem(cfg: FitConfig):
                              f"trusted window {exp.window} s")
         ts, targets = make_targets(exp, e["channels"], dt=lo["dt"], window=window,
                                    sd_floor=lo["sd_floor"])
-        fexps.append(FitExperiment(exp, ts, targets))
+        if e.get("inputs", "mean") == "subjects":
+            pulses = getattr(ex, SUBJECT_INPUTS[e["name"]])()
+            fexps.append(FitExperiment.with_subjects(exp, ts, targets, pulses))
+        else:
+            fexps.append(FitExperiment(exp, ts, targets))
     prob = DynamicProblem(pmap, fexps, loss=lo["kind"], rating_weight=lo["rating_weight"], **options)
     return prob, info
 

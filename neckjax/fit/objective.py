@@ -126,11 +126,40 @@ def make_targets(exp, channels: dict[str, float], *, dt: float, window, sd_floor
 
 @dataclasses.dataclass
 class FitExperiment:
-    """An experiment prepared for fitting: its pulse, save grid and targets."""
+    """An experiment prepared for fitting: its pulse, save grid and targets.
+
+    With ``subjects`` (ids) and ``pulses`` (their T1 inputs, stacked for ``jax.vmap``) the residuals
+    come from every subject's own input against the same corridors, each target with weight
+    ``w/n`` (one vmapped solve for all n); ``experiment.pulse`` (the mean input) is then used only
+    for the reports (ratings, overlays).
+    """
 
     experiment: object  #: neckjax.experiments.Experiment
     ts: np.ndarray
     targets: list[Target]
+    subjects: tuple[str, ...] = ()
+    pulses: object = None  #: batched neckjax.pulse.Pulse, one member per subject
+
+    @classmethod
+    def with_subjects(cls, experiment, ts, targets, pulses: dict) -> "FitExperiment":
+        """Per-subject inputs ``{id: Pulse}`` (same sample count) for ``experiment``'s targets."""
+        from neckjax.pulse import stack_pulses
+
+        if not pulses:
+            raise ValueError(f"experiment {experiment.name!r}: no subject inputs")
+        same = [dataclasses.replace(p, name=f"{experiment.name}-subjects") for p in pulses.values()]
+        if len({p.t.shape for p in same}) > 1:
+            raise ValueError(f"experiment {experiment.name!r}: the subject inputs have different "
+                             f"sample counts {sorted({p.t.shape[0] for p in same})}")
+        return cls(experiment, ts, targets, tuple(pulses), stack_pulses(same))
+
+    def fit_targets(self) -> list[Target]:
+        """The targets the residuals are made of (one copy per subject, weight w/n)."""
+        if not self.subjects:
+            return list(self.targets)
+        n = len(self.subjects)
+        return [dataclasses.replace(tg, experiment=f"{tg.experiment}[{sid}]", weight=tg.weight / n)
+                for sid in self.subjects for tg in self.targets]
 
 
 class DynamicProblem:
@@ -148,12 +177,14 @@ class DynamicProblem:
                             **sim_kwargs)
         self.loss = loss
         self.rating_weight = float(rating_weight)
-        self.n_data = sum(t.idx.size for e in experiments for t in e.targets)
-        self.targets = [t for e in experiments for t in e.targets]
+        self.targets = [t for e in experiments for t in e.fit_targets()]
+        self.n_data = sum(t.idx.size for t in self.targets)
         self._jac_outputs = forward_jacobian(self._outputs)
 
     # ---- simulation -------------------------------------------------------------------------
-    def simulate(self, params, fe: FitExperiment, *, adjoint=None, throw=False, ts=None):
+    def simulate(self, params, fe: FitExperiment, *, adjoint=None, throw=False, ts=None,
+                 pulse=None):
+        """``neckjax.simulate`` of ``fe`` (its experiment's pulse unless ``pulse`` is given)."""
         import diffrax
 
         import neckjax
@@ -164,7 +195,7 @@ class DynamicProblem:
         if adjoint is None:  # forward-mode Jacobians: Rosenbrock tangents with W held fixed
             options["solver"] = sensitivity_solver(options.get("solver"), options.get("model", "1dof"))
         return neckjax.simulate(
-            params, fe.experiment.pulse, ts=fe.ts if ts is None else ts,
+            params, fe.experiment.pulse if pulse is None else pulse, ts=fe.ts if ts is None else ts,
             adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw, **options)
 
     def _outputs(self, z):
@@ -172,12 +203,22 @@ class DynamicProblem:
         residuals are ``BAD_RESIDUAL``, so the optimiser rejects the step)."""
         params = self.pmap.params(z)
         parts = []
+
+        def add(r, tg, y):
+            bad = tg.mean + BAD_RESIDUAL * tg.scale / math.sqrt(max(tg.weight, 1e-300))
+            parts.append(jnp.where(r.ok & jnp.all(jnp.isfinite(y)), y, bad))
+
         for fe in self.experiments:
-            r = self.simulate(params, fe)
-            for tg in fe.targets:
-                y = tg.model_values(r)
-                bad = tg.mean + BAD_RESIDUAL * tg.scale / math.sqrt(max(tg.weight, 1e-300))
-                parts.append(jnp.where(r.ok & jnp.all(jnp.isfinite(y)), y, bad))
+            if not fe.subjects:
+                r = self.simulate(params, fe)
+                for tg in fe.targets:
+                    add(r, tg, tg.model_values(r))
+                continue
+            rs = jax.vmap(lambda pulse: self.simulate(params, fe, pulse=pulse))(fe.pulses)
+            for b in range(len(fe.subjects)):  # same order as FitExperiment.fit_targets
+                r = jax.tree_util.tree_map(lambda x: x[b], rs)
+                for tg in fe.targets:
+                    add(r, tg, tg.model_values(r))
         return jnp.concatenate(parts)
 
     def _split(self, y):

@@ -188,7 +188,9 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
                                            for i, lab in enumerate(pmap.labels)}}
     n_sims = sum(r.evaluations for r in results)
     n_jac = sum(r.jacobians for r in results)
-    n_exp = len(getattr(problem, "experiments", [])) or 1
+    fexps = getattr(problem, "experiments", [])
+    n_exp = sum(len(fe.subjects) or 1 for fe in fexps) or 1  # solves per evaluation
+    subject_inputs = {fe.experiment.name: list(fe.subjects) for fe in fexps if fe.subjects}
     summary = {
         "fit": cfg.name, "config": cfg.source, "config_hash": cfg.hash, "kind": problem.kind,
         "method": settings.method, "max_steps": settings.max_steps, "starts": len(results),
@@ -198,6 +200,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
         "criterion": best.criterion, "grad_norm_scaled": best.grad_norm,
         "at_bound": [d["name"] for d in desc if d["at_bound"]],
         "multistart": spread, "rating": {"metric": rating_label, "rows": rating_rows},
+        "subject_inputs": subject_inputs,
         "uncertainty": None if unc is None else {
             k: unc[k] for k in ("s2", "lag1_autocorrelation", "variance_inflation",
                                 "poorly_determined", "strongly_correlated", "poor_directions")},
@@ -375,6 +378,10 @@ def _report_md(s, unc, prof) -> str:
                                                 "max_steps" else ""))
          + f"; scaled gradient norm at the optimum {s.get('grad_norm_scaled', math.nan):.3g}.",
          ""]
+    for name, ids in (s.get("subject_inputs") or {}).items():
+        L += [f"Residuals of `{name}`: each of the {len(ids)} subjects' own T1 inputs against the "
+              f"corridor, weight 1/{len(ids)} each (subjects {', '.join(ids)}); the ISO ratings "
+              "below are on the mean input.", ""]
     if s.get("at_bound"):
         L += ["**At a bound** (within 1 % of the transformed range): "
               + ", ".join(s["at_bound"]) + ".", ""]

@@ -4,7 +4,11 @@
 simulates the fitted model on each volunteer's **own** T1 input (x/z acceleration and rotation,
 :func:`neckjax.experiments.nbdl15g_subject_pulses`) and reports, per subject and channel, the
 fraction of the window's samples that lie inside the mean ± 1 SD corridor
-(:meth:`neckjax.corridor.Corridor.fraction_inside`).
+(:meth:`neckjax.corridor.Corridor.fraction_inside`), for head x and z relative to T1, the head
+rotation in space and the neck angle (head relative to T1, ``head_rot_t1``).
+
+For scale: the volunteers' own curves lie inside their ±1 SD corridor for 68-71 % of the 0-200 ms
+samples on average (head x .70, z .68, rotation .71, neck angle .69; ``tests/test_experiments.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +18,10 @@ import numpy as np
 __all__ = ["nbdl_subject_check"]
 
 
-def nbdl_subject_check(params, *, channels=("head_x", "head_z", "head_rot"), window=(0.0, 0.2),
+CHANNELS = ("head_x", "head_z", "head_rot", "head_rot_t1")  #: head x/z rel. T1, head and neck angle
+
+
+def nbdl_subject_check(params, *, channels=CHANNELS, window=(0.0, 0.2),
                        dt: float = 0.002, **options) -> list[dict]:
     """Rows ``{subject, channel, fraction_inside, ok}`` (``options`` go to ``neckjax.simulate``)."""
     import neckjax
