@@ -171,14 +171,22 @@ _SLOW = pytest.mark.slow
     pytest.param("2dof", "smooth", True, "reflex", "thesis", True, marks=_SLOW),
 ])  # fmt: skip
 def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, law, gravity):
-    """HeadNeck.value_and_jacobian (implicit differentiation of A q̈ = g) == jax.jacfwd of the field."""
+    """HeadNeck.value_and_jacobian (closed form) == jax.jacfwd of the field; with muscles also the
+    implicit-differentiation reference, and every muscle term is switched on (tone, co-contraction,
+    uneven joint weights)."""
+    import equinox as eqx
+
     from neckjax.model.dynamics import HeadNeck, initial_state
 
     pulse = nj.builtin("rear-32kmh").pulse
     if rotation:
         t = pulse.samples()["t"]
         pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t), t=t)
-    field = HeadNeck(nj.sagittal(), pulse, model=model, limits=limits, muscles=muscles, law=law,
+    p = nj.sagittal()
+    if muscles != "none":
+        p = eqx.tree_at(lambda q: (q.M_tone, q.k_cocon, q.w_musc), p,
+                        (jnp.asarray(3.0), jnp.asarray(40.0), jnp.linspace(1.6, 0.7, 8)))
+    field = HeadNeck(p, pulse, model=model, limits=limits, muscles=muscles, law=law,
                      gravity=gravity)
     rng = np.random.default_rng(1)
     y0 = initial_state(model, muscles=muscles)
@@ -191,9 +199,13 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, la
     scale = float(jnp.max(jnp.abs(J_ad)))
     np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-11 * scale)
     np.testing.assert_allclose(f_t, f_t_ad, rtol=1e-9, atol=1e-11 * float(jnp.max(jnp.abs(f_t_ad))))
+    if muscles != "none":
+        f_r, f_t_r, J_r = jax.jit(lambda t, y: field._ad_jacobian(t, y))(t, y)
+        np.testing.assert_allclose(J_r, J_ad, rtol=1e-9, atol=1e-11 * scale)
 
 
-def test_field_jacobian_is_differentiable_in_the_parameters():
+@pytest.mark.parametrize("model, muscles", [("2dof", "none"), ("1dof", "reflex")])
+def test_field_jacobian_is_differentiable_in_the_parameters(model, muscles):
     """Reverse mode through the closed-form (f, J, ∂f/∂t) with respect to a parameter and a pulse
     scale equals central differences: the Rodas gradients of a solve depend on it (a Cholesky
     variant passed the value test above but gave wrong gradients, caught by the design FD test)."""
@@ -205,22 +217,26 @@ def test_field_jacobian_is_differentiable_in_the_parameters():
     t_s = pulse.samples()["t"]
     pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t_s), t=t_s)
     p0 = nj.sagittal()
-    y0 = initial_state("2dof")
+    if muscles != "none":
+        p0 = eqx.tree_at(lambda q: (q.M_tone, q.k_cocon, q.w_musc), p0,
+                         (jnp.asarray(3.0), jnp.asarray(40.0), jnp.linspace(1.6, 0.7, 8)))
+    y0 = initial_state(model, muscles=muscles)
     y = y0 + jnp.asarray(np.random.default_rng(2).normal(scale=0.05, size=y0.shape))
     t = jnp.asarray(0.043)
     w = np.random.default_rng(5)
     WJ, Wt, Wf = (jnp.asarray(w.normal(size=s)) for s in ((y.size, y.size), (y.size,), (y.size,)))
 
     def g(z):
-        p = eqx.tree_at(lambda q: q.mass, p0, p0.mass * z[0])
-        field = HeadNeck(p, eqx.tree_at(lambda q: q.ax, pulse, pulse.ax * z[1]), model="2dof")
+        p = eqx.tree_at(lambda q: (q.mass, q.t_delay), p0, (p0.mass * z[0], p0.t_delay * z[0]))
+        field = HeadNeck(p, eqx.tree_at(lambda q: q.ax, pulse, pulse.ax * z[1]), model=model,
+                         muscles=muscles)
         f, f_t, J = field.value_and_jacobian(t, y)
         return jnp.sum(WJ * J) + jnp.sum(Wt * f_t) + jnp.sum(Wf * f)
 
     z = jnp.ones(2)
     grad = np.asarray(jax.jit(jax.grad(g))(z))
     gj = jax.jit(g)
-    h = 1e-6
+    h = 1e-6 if muscles == "none" else 1e-4  # the muscle rows (k/τ_s ~ 1e4) make g large
     fd = [(float(gj(z.at[i].add(h))) - float(gj(z.at[i].add(-h)))) / (2 * h) for i in range(2)]
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 

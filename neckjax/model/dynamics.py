@@ -244,13 +244,11 @@ class HeadNeck(eqx.Module):
     def value_and_jacobian(self, t, y, args=None):
         """(f, ∂f/∂t, ∂f/∂y) at (t, y), for the Rosenbrock solvers (:mod:`neckjax.solvers`).
 
-        Passive neck: the closed-form Jacobian (:meth:`_passive_jacobian`). With muscles: implicit
-        differentiation of A(y) q̈ = g(t, y) with forward mode for the residual (:meth:`_ad_jacobian`).
-        Both equal ``jax.jacfwd`` of ``__call__`` to round-off (tested).
+        The closed form (:meth:`_closed_form_jacobian`), passive or with the reflex muscles. It
+        equals ``jax.jacfwd`` of ``__call__`` to round-off (tested), as does :meth:`_ad_jacobian`
+        (implicit differentiation with forward mode for the residual; kept as the reference).
         """
-        if self.muscles == "none":
-            return self._passive_jacobian(t, y)
-        return self._ad_jacobian(t, y)
+        return self._closed_form_jacobian(t, y)
 
     def _ad_jacobian(self, t, y):
         """∂q̈/∂x = A⁻¹ (∂g/∂x − (∂A/∂x) q̈), where the bracket is the forward-mode derivative of the
@@ -277,8 +275,8 @@ class HeadNeck(eqx.Module):
         full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
         return f, full[:, 0], full[:, 1:]
 
-    def _passive_jacobian(self, t, y):
-        """Closed-form (f, ∂f/∂t, ∂f/∂y) of the passive model (no muscle states).
+    def _closed_form_jacobian(self, t, y):
+        """Closed-form (f, ∂f/∂t, ∂f/∂y) of the model, passive or with the reflex muscles.
 
         With M_c = μ∘cos(Θ_k−Θ_j), M_s = μ∘sin(Θ_k−Θ_j) and u fixed, ∂(M_c u)/∂Θ = −diag(M_s u) +
         M_s diag(u) and ∂(M_s u)/∂Θ = diag(M_c u) − M_c diag(u); every term of the residual
@@ -287,6 +285,10 @@ class HeadNeck(eqx.Module):
         joint moments are element-wise in (φ, φ̇), so ∂(Tᵀτ)/∂Δθ = Tᵀ diag(∂τ/∂φ) T (tridiagonal)
         with the diagonal from one forward-mode pass. ∂f/∂t enters through the pulse (ȧ, and β̇,
         β̈, β⃛ of the T1 rotation). About 8× cheaper than forward mode over all states at 2-DOF.
+
+        Muscles (:mod:`neckjax.model.muscles`): τ_m = w (S(M_tone + a) + k_cocon s) with s = wᵀφ adds
+        k_cocon (Tᵀw)(Tᵀw)ᵀ to the joint stiffness and −Tᵀw S' to the activation column; the muscle
+        states' rows (lag chain, activation, muscle power −M ṡ) are linear or rank one.
         """
         p = self.params
         two = self.model == "2dof"
@@ -308,6 +310,16 @@ class HeadNeck(eqx.Module):
         tau_phid = jax.jvp(lambda b: tau_fn(phi, b), (phi_dot,), (ones,))[1]
         c_gate, c_gate_phi = jax.jvp(
             lambda a: stiffness.limit_damping(a, p, self.limits), (phi,), (ones,))
+        n = n_coords(self.model)
+        active = self.muscles != "none"
+        if active:
+            zm = y[2 * n + 2 :]
+            tau_m, dz, musc = muscle_model.evaluate(p, zm, Theta[-1] - p.theta0[-1], w[-1], phi,
+                                                    phi_dot)
+            s_m = jax.jvp(lambda m: muscle_model.saturate(m, p.M_flex_max, p.M_ext_max),
+                          (p.M_tone + zm[muscle_model.N_DELAY],), (jnp.ones_like(t),))[1]  # S'
+            tw = transpose_incidence(p.w_musc)  # ∂s/∂Δθ = Tᵀw
+            tau = tau + tau_m
 
         mu_d = tail_masses(p.mass)
         mu = mu_d[_MAXIDX]
@@ -361,6 +373,8 @@ class HeadNeck(eqx.Module):
         # joint moments: Tᵀ diag(∂τ) T
         K_phi = _TT @ (tau_phi[:, None] * _T)
         K_phid = _TT @ (tau_phid[:, None] * _T)
+        if active:
+            K_phi = K_phi + p.k_cocon * tw[:, None] * tw[None, :]
         # ∂ρ/∂t: β shifts every Θ, β̇ every Θ̇, and the pulse acceleration enters Q
         r_t = D_tT @ (beta_t * ones) + D_tw @ (dbeta_t * ones) + mu_d * l * (ax_t * cs + az_t * sn)
         if not two:
@@ -373,6 +387,9 @@ class HeadNeck(eqx.Module):
                 [D_lT, L_SCALE * D_ll, D_lw, L_SCALE * D_lv],
             ])  # fmt: skip
         r_e = jnp.zeros((r_y.shape[0], 2), y.dtype)  # nothing depends on the energy states
+        if active:  # ∂ρ/∂a = −Tᵀw S' on the rotation rows
+            r_a = jnp.zeros((r_y.shape[0], muscle_model.N_STATES), y.dtype)
+            r_e = jnp.concatenate([r_e, r_a.at[:N_LINKS, muscle_model.N_DELAY].set(-tw * s_m)], 1)
         R = jax.scipy.linalg.lu_solve(lu, jnp.concatenate([r_t[:, None], r_y, r_e], axis=1))
         R = R.at[:N_LINKS, 0].add(-ddbeta_t)  # q̈_rel = q̈_lab - β̈(t)
 
@@ -387,6 +404,8 @@ class HeadNeck(eqx.Module):
         e1 = jnp.zeros_like(phi).at[0].set(1.0)
         dpi_dth = dpi_dTh - dbeta * tau_phi[0] * e1
         dpi_dthd = dpi_dw - dbeta * tau_phid[0] * e1
+        if active:  # τ_1 holds w_1 (M + k_cocon s)
+            dpi_dth = dpi_dth - dbeta * p.w_musc[0] * p.k_cocon * tw
         pin_t = beta_t * jnp.sum(dpi_dTh) + dbeta_t * jnp.sum(dpi_dw) - dbeta_t * tau[0]
         pin_t = pin_t + w @ (mu_d * l * (ax_t * cs + az_t * sn))
         zero = jnp.zeros_like(phi)
@@ -406,11 +425,41 @@ class HeadNeck(eqx.Module):
             R = R.at[N_LINKS:].divide(L_SCALE)
         e_y = jnp.concatenate([e_y, jnp.zeros((2, 2), y.dtype)], axis=1)
         e_t = jnp.stack([jnp.zeros_like(pin_t), pin_t])
-        f = self._assemble(y, qdd.at[:N_LINKS].add(-ddbeta), jnp.stack([p_diss, p_in]))
-        n = n_coords(self.model)
+        extra = jnp.stack([p_diss, p_in])
+        rows = [jnp.concatenate([e_t[:, None], e_y], axis=1)]
+        if active:
+            a_col = jnp.zeros(muscle_model.N_STATES, y.dtype).at[muscle_model.N_DELAY].set(
+                -dbeta * p.w_musc[0] * s_m)
+            rows = [jnp.concatenate([rows[0], jnp.stack([jnp.zeros_like(a_col), a_col])], 1),
+                    self._muscle_rows(t, y, musc, s_m, tw, beta_t, dbeta_t)]
+            extra = jnp.concatenate([extra, dz])
+        f = self._assemble(y, qdd.at[:N_LINKS].add(-ddbeta), extra)
         top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
-        full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
+        full = jnp.concatenate([top, R, *rows])
         return f, full[:, 0], full[:, 1:]
+
+    def _muscle_rows(self, t, y, musc, s_m, tw, beta_t, dbeta_t):
+        """[∂ż/∂t, ∂ż/∂y] of the muscle states ż = (lag chain, activation, muscle power).
+
+        u = k_vest ρ + c_vest ρ̇ + k_prop s + c_prop ṡ with ρ = Δθ_head + β (+ t through β, β̇);
+        ẋ_1 = (u − x_1)/τ_s, ẋ_i = (x_{i−1} − x_i)/τ_s, ȧ = (x_n − a)/τ_act, Ẇ = −M ṡ.
+        """
+        p, nd, ns = self.params, muscle_model.N_DELAY, muscle_model.N_STATES
+        n = n_coords(self.model)
+        tau_s = p.t_delay / nd
+        head = jnp.zeros(N_LINKS, y.dtype).at[-1].set(1.0)
+        J = jnp.zeros((ns, 1 + y.shape[0]), y.dtype)
+        c_q, c_v, c_z = 1, 1 + n, 1 + 2 * n + 2  # column offsets of Δθ, θ̇ and the muscle states
+        J = J.at[0, 0].set((p.k_vest * beta_t + p.c_vest * dbeta_t) / tau_s)
+        J = J.at[0, c_q : c_q + N_LINKS].set((p.k_vest * head + p.k_prop * tw) / tau_s)
+        J = J.at[0, c_v : c_v + N_LINKS].set((p.c_vest * head + p.c_prop * tw) / tau_s)
+        i = jnp.arange(nd)
+        J = J.at[i, c_z + i].set(-1.0 / tau_s)
+        J = J.at[i[1:], c_z + i[:-1]].set(1.0 / tau_s)
+        J = J.at[nd, c_z + nd - 1].set(1.0 / p.tau_act)
+        J = J.at[nd, c_z + nd].set(-1.0 / p.tau_act)
+        J = J.at[nd + 1, c_v : c_v + N_LINKS].set(-musc["M"] * tw)
+        return J.at[nd + 1, c_z + nd].set(-s_m * musc["s_dot"])
 
     # -- outputs ----------------------------------------------------------------------------------
     def outputs(self, t, y):
