@@ -236,7 +236,10 @@ def test_field_jacobian_is_differentiable_in_the_parameters(model, muscles):
     z = jnp.ones(2)
     grad = np.asarray(jax.jit(jax.grad(g))(z))
     gj = jax.jit(g)
-    h = 1e-6 if muscles == "none" else 1e-4  # the muscle rows (k/τ_s ~ 1e4) make g large
+    # |g| ~ 1e9 (Jacobian entries up to 1e6-1e8) while dg/dz_1 ~ 1e3: round-off in g gives
+    # ~eps |g| / h in the differences (6e-4 relative at h = 1e-6); at h = 1e-3 it is < 1e-6 and the
+    # truncation error ~1e-6 (measured).
+    h = 1e-3
     fd = [(float(gj(z.at[i].add(h))) - float(gj(z.at[i].add(-h)))) / (2 * h) for i in range(2)]
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 

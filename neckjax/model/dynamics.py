@@ -336,20 +336,15 @@ class HeadNeck(eqx.Module):
             return diag(Mc @ u) - Mc * u[None, :]
 
         u1 = l * w**2
-        Q_t = mu_d * l * (ax * cs + az * sn)
-        h_t = l * (Ms @ u1)
-        A_tt = Mc * (L * l[None, :]) + diag(p.inertia)
-        if not two:
-            A, g = A_tt, Q_t - h_t - transpose_incidence(tau)
-        else:
+        # the same A, h, Q as the vector field (one place for the equations of motion)
+        A = mass_matrix(Theta, l, p, self.model)
+        Q = generalized_force(Theta, l, ax, az, p, self.model)
+        internal = transpose_incidence(tau)
+        if two:
             u2 = 2.0 * w * v
-            h_t = h_t + l * (Mc @ u2)
-            Q_l = mu_d * (ax * sn - az * cs)
-            h_l = -(Mc @ u1) + Ms @ u2
-            A_tl = -L * Ms
-            A = jnp.block([[A_tt, A_tl], [A_tl.T, Mc]])
-            g = jnp.concatenate([Q_t - h_t - transpose_incidence(tau),
-                                 Q_l - h_l - (p.k_axial * st.ext + p.c_axial * v)])
+            internal = jnp.concatenate([internal, p.k_axial * st.ext + p.c_axial * v])
+        g = Q - velocity_terms(Theta, l, w, v, p, self.model) - internal
+        Q_t, Q_l = Q[:N_LINKS], Q[N_LINKS:]
         lu = jax.scipy.linalg.lu_factor(A)  # LU: see dynamics() on Cholesky
         qdd = jax.scipy.linalg.lu_solve(lu, g)
         alpha = qdd[:N_LINKS]
