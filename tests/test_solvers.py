@@ -156,6 +156,50 @@ def test_neck_observed_order_rodas5p():
 _SLOW = pytest.mark.slow
 
 
+def _implicit_jacobian(field, t, y):
+    """Reference (f, ∂f/∂t, ∂f/∂y) by implicit differentiation: ∂q̈/∂x = A⁻¹ (∂g/∂x − (∂A/∂x) q̈),
+    the bracket the forward-mode derivative of the residual g − A q̈ at fixed q̈. The trailing
+    states (energy quadratures, muscle states) do not depend on q̈."""
+    from neckjax.model.dynamics import L_SCALE, N_LINKS, n_coords
+
+    n = n_coords(field.model)
+    A, g, p_in, p_diss, ddbeta, kin = field._terms(t, y)
+    lu = jax.scipy.linalg.lu_factor(A)
+    qdd_lab = jax.scipy.linalg.lu_solve(lu, g)
+    f = field._assemble(y, qdd_lab.at[:N_LINKS].add(-ddbeta),
+                        field._extra(p_in, p_diss, kin["musc"]))
+    qdd_fixed = jax.lax.stop_gradient(qdd_lab)
+
+    def residual(t, y):
+        A, g, p_in, p_diss, ddbeta, kin = field._terms(t, y)
+        return g - A @ qdd_fixed, field._extra(p_in, p_diss, kin["musc"]), ddbeta
+
+    (r_t, r_y), (e_t, e_y), (b_t, _) = jax.jacfwd(residual, argnums=(0, 1))(t, y)
+    R = jax.scipy.linalg.lu_solve(lu, jnp.concatenate([r_t[:, None], r_y], axis=1))
+    R = R.at[:N_LINKS, 0].add(-b_t)  # q̈_rel = q̈_lab - β̈(t)
+    if field.model == "2dof":
+        R = R.at[N_LINKS:].divide(L_SCALE)
+    top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
+    full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
+    return f, full[:, 0], full[:, 1:]
+
+
+def _jacobian_case(rotation: bool, muscles: str):
+    """rear-32kmh pulse (with a T1 rotation if asked) and sagittal parameters; with muscles every
+    muscle term is switched on (tone, co-contraction, uneven joint weights)."""
+    import equinox as eqx
+
+    pulse = nj.builtin("rear-32kmh").pulse
+    if rotation:
+        t = pulse.samples()["t"]
+        pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t), t=t)
+    p = nj.sagittal()
+    if muscles != "none":
+        p = eqx.tree_at(lambda q: (q.M_tone, q.k_cocon, q.w_musc), p,
+                        (jnp.asarray(3.0), jnp.asarray(40.0), jnp.linspace(1.6, 0.7, 8)))
+    return pulse, p
+
+
 @pytest.mark.parametrize("model, limits, rotation, muscles, law, gravity", [
     ("1dof", "smooth", False, "none", "camacho", False),
     ("2dof", "stop", True, "none", "camacho", False),
@@ -174,18 +218,9 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, la
     """HeadNeck.value_and_jacobian (closed form) == jax.jacfwd of the field; with muscles also the
     implicit-differentiation reference, and every muscle term is switched on (tone, co-contraction,
     uneven joint weights)."""
-    import equinox as eqx
-
     from neckjax.model.dynamics import HeadNeck, initial_state
 
-    pulse = nj.builtin("rear-32kmh").pulse
-    if rotation:
-        t = pulse.samples()["t"]
-        pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t), t=t)
-    p = nj.sagittal()
-    if muscles != "none":
-        p = eqx.tree_at(lambda q: (q.M_tone, q.k_cocon, q.w_musc), p,
-                        (jnp.asarray(3.0), jnp.asarray(40.0), jnp.linspace(1.6, 0.7, 8)))
+    pulse, p = _jacobian_case(rotation, muscles)
     field = HeadNeck(p, pulse, model=model, limits=limits, muscles=muscles, law=law,
                      gravity=gravity)
     rng = np.random.default_rng(1)
@@ -200,7 +235,7 @@ def test_field_jacobian_equals_forward_mode(model, limits, rotation, muscles, la
     np.testing.assert_allclose(J, J_ad, rtol=1e-9, atol=1e-11 * scale)
     np.testing.assert_allclose(f_t, f_t_ad, rtol=1e-9, atol=1e-11 * float(jnp.max(jnp.abs(f_t_ad))))
     if muscles != "none":
-        f_r, f_t_r, J_r = jax.jit(lambda t, y: field._ad_jacobian(t, y))(t, y)
+        f_r, f_t_r, J_r = jax.jit(lambda t, y: _implicit_jacobian(field, t, y))(t, y)
         np.testing.assert_allclose(J_r, J_ad, rtol=1e-9, atol=1e-11 * scale)
 
 
@@ -213,13 +248,7 @@ def test_field_jacobian_is_differentiable_in_the_parameters(model, muscles):
 
     from neckjax.model.dynamics import HeadNeck, initial_state
 
-    pulse = nj.builtin("rear-32kmh").pulse
-    t_s = pulse.samples()["t"]
-    pulse = pulse.with_rotation(0.2 * np.sin(8.0 * t_s), t=t_s)
-    p0 = nj.sagittal()
-    if muscles != "none":
-        p0 = eqx.tree_at(lambda q: (q.M_tone, q.k_cocon, q.w_musc), p0,
-                         (jnp.asarray(3.0), jnp.asarray(40.0), jnp.linspace(1.6, 0.7, 8)))
+    pulse, p0 = _jacobian_case(True, muscles)
     y0 = initial_state(model, muscles=muscles)
     y = y0 + jnp.asarray(np.random.default_rng(2).normal(scale=0.05, size=y0.shape))
     t = jnp.asarray(0.043)

@@ -245,35 +245,10 @@ class HeadNeck(eqx.Module):
         """(f, ∂f/∂t, ∂f/∂y) at (t, y), for the Rosenbrock solvers (:mod:`neckjax.solvers`).
 
         The closed form (:meth:`_closed_form_jacobian`), passive or with the reflex muscles. It
-        equals ``jax.jacfwd`` of ``__call__`` to round-off (tested), as does :meth:`_ad_jacobian`
-        (implicit differentiation with forward mode for the residual; kept as the reference).
+        equals ``jax.jacfwd`` of ``__call__`` and an implicit-differentiation reference to
+        round-off (``tests/test_solvers.py``).
         """
         return self._closed_form_jacobian(t, y)
-
-    def _ad_jacobian(self, t, y):
-        """∂q̈/∂x = A⁻¹ (∂g/∂x − (∂A/∂x) q̈), where the bracket is the forward-mode derivative of the
-        residual g − A q̈ at fixed q̈ (element-wise work only), and one LU of A serves f and all
-        columns. The trailing states (energy quadratures, muscle states) do not depend on q̈."""
-        n = n_coords(self.model)
-        A, g, p_in, p_diss, ddbeta, kin = self._terms(t, y)
-        lu = jax.scipy.linalg.lu_factor(A)
-        qdd_lab = jax.scipy.linalg.lu_solve(lu, g)
-        f = self._assemble(y, qdd_lab.at[:N_LINKS].add(-ddbeta),
-                           self._extra(p_in, p_diss, kin["musc"]))
-        qdd_fixed = jax.lax.stop_gradient(qdd_lab)
-
-        def residual(t, y):
-            A, g, p_in, p_diss, ddbeta, kin = self._terms(t, y)
-            return g - A @ qdd_fixed, self._extra(p_in, p_diss, kin["musc"]), ddbeta
-
-        (r_t, r_y), (e_t, e_y), (b_t, _) = jax.jacfwd(residual, argnums=(0, 1))(t, y)
-        R = jax.scipy.linalg.lu_solve(lu, jnp.concatenate([r_t[:, None], r_y], axis=1))
-        R = R.at[:N_LINKS, 0].add(-b_t)  # q̈_rel = q̈_lab - β̈(t)
-        if self.model == "2dof":
-            R = R.at[N_LINKS:].divide(L_SCALE)
-        top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
-        full = jnp.concatenate([top, R, jnp.concatenate([e_t[:, None], e_y], axis=1)])
-        return f, full[:, 0], full[:, 1:]
 
     def _closed_form_jacobian(self, t, y):
         """Closed-form (f, ∂f/∂t, ∂f/∂y) of the model, passive or with the reflex muscles.
@@ -426,14 +401,14 @@ class HeadNeck(eqx.Module):
             a_col = jnp.zeros(muscle_model.N_STATES, y.dtype).at[muscle_model.N_DELAY].set(
                 -dbeta * p.w_musc[0] * s_m)
             rows = [jnp.concatenate([rows[0], jnp.stack([jnp.zeros_like(a_col), a_col])], 1),
-                    self._muscle_rows(t, y, musc, s_m, tw, beta_t, dbeta_t)]
+                    self._muscle_rows(y, musc, s_m, tw, beta_t, dbeta_t)]
             extra = jnp.concatenate([extra, dz])
         f = self._assemble(y, qdd.at[:N_LINKS].add(-ddbeta), extra)
         top = jnp.zeros((n, 1 + y.shape[0]), y.dtype).at[:, 1 + n : 1 + 2 * n].set(jnp.eye(n))
         full = jnp.concatenate([top, R, *rows])
         return f, full[:, 0], full[:, 1:]
 
-    def _muscle_rows(self, t, y, musc, s_m, tw, beta_t, dbeta_t):
+    def _muscle_rows(self, y, musc, s_m, tw, beta_t, dbeta_t):
         """[∂ż/∂t, ∂ż/∂y] of the muscle states ż = (lag chain, activation, muscle power).
 
         u = k_vest ρ + c_vest ρ̇ + k_prop s + c_prop ṡ with ρ = Δθ_head + β (+ t through β, β̇);
