@@ -261,9 +261,9 @@ class HeadNeck(eqx.Module):
         with the diagonal from one forward-mode pass. ∂f/∂t enters through the pulse (ȧ, and β̇,
         β̈, β⃛ of the T1 rotation). About 8× cheaper than forward mode over all states at 2-DOF.
 
-        Muscles (:mod:`neckjax.model.muscles`): τ_m = w (S(M_tone + a) + k_cocon s) with s = wᵀφ adds
-        k_cocon (Tᵀw)(Tᵀw)ᵀ to the joint stiffness and −Tᵀw S' to the activation column; the muscle
-        states' rows (lag chain, activation, muscle power −M ṡ) are linear or rank one.
+        Muscles (:mod:`neckjax.model.muscles`): τ_m = w (S(M_tone + a) + k_cocon s) with s = wᵀφ
+        adds k_cocon (Tᵀw)(Tᵀw)ᵀ to the joint stiffness and −Tᵀw S' to the activation column; the
+        muscle states' rows (lag chain, activation, muscle power −M ṡ) are linear or rank one.
         """
         p = self.params
         two = self.model == "2dof"
