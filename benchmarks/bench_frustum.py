@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import frustum_scipy  # noqa: E402
 
 import neckjax  # noqa: E402,F401  (float64)
-from neckjax._atomic import write_text  # noqa: E402
+from neckjax.core.atomic import write_text  # noqa: E402
 from neckjax.frustum import CrushOptions, FrustumDesign  # noqa: E402
 from neckjax.frustum.optimize import optimal_fold, optimise_designs  # noqa: E402
 

@@ -1,7 +1,7 @@
 """Population throughput: chunked vmapped ``neckjax`` vs a serial scipy ``solve_ivp`` loop.
 
 Both solve the same members of ``studies/rear_population.toml`` (scaled parameter sets, half-sine
-pulses, 1-DOF, Camacho law, smooth stops): neckjax through ``neckjax.population`` (one jitted
+pulses, 1-DOF, Camacho law, smooth stops): neckjax through ``neckjax.studies.population`` (one jitted
 ``vmap`` per chunk, compile excluded and reported separately), scipy with LSODA on the NumPy model
 of ``benchmarks/numpy_model.py`` (the RHS a scipy user would write), one member after the other.
 Reports simulations per second and the largest difference in peak head x between the two.
@@ -54,7 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument("--compare-n", type=int, default=8, help="members for --compare-rtol")
     args = ap.parse_args(argv)
 
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
 
     cfg = pop.load_config(args.config)
     model = {"t_end": args.t_end} if args.t_end else {}
@@ -73,7 +73,7 @@ def main(argv=None) -> int:
         lines += ["", *_study_report(args.study_dir, args.study_wall, args.study_note)]
     text = "\n".join(lines).lstrip("\n") + "\n"
     print(text)
-    from neckjax._atomic import write_text
+    from neckjax.core.atomic import write_text
 
     if args.append and args.out.exists():
         text = args.out.read_text() + "\n" + text
@@ -85,7 +85,7 @@ def _throughput(args, cfg):
     import jax
     from scipy.integrate import solve_ivp
 
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
     from numpy_model import NumpyNeck
 
     so, m = cfg["solver"], cfg["model"]
@@ -111,7 +111,7 @@ def _throughput(args, cfg):
     status = np.concatenate([r["status"] for r in res])
 
     # neckjax peak head x per member (a separate small pass keeping the histories)
-    from neckjax.solve import simulate
+    from neckjax.simulation.simulate import simulate
 
     ns = min(args.scipy_n, args.n)
     params = pop.member_params(runner.nominal, members, cfg, np.arange(ns))
@@ -168,7 +168,7 @@ def _tolerance_study(cfg, rtols, n, ref_rtol=1e-10, solver=None):
     (``ref_rtol``) on n members spread over the population (every (N // n)-th member, not
     Δv-sorted), solved as one vmapped chunk of n. Returns the report lines and the largest rtol
     whose criteria are all within 1e-3 relative of the reference (None if none is)."""
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
 
     ratio = cfg.solver.atol / cfg.solver.rtol
     members = pop.sample(cfg)
@@ -232,7 +232,7 @@ def _study_report(run_dir: Path, wall, note):
 
     from scipy import stats
 
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
 
     df = pop.load_results(run_dir)
     meta = json.loads((run_dir / "config.json").read_text())
@@ -269,7 +269,7 @@ def _grouping_report(df, cfg_dict):
     sum of the members' own steps / sum over chunks of that work (1 = no member waits)."""
     from scipy import stats
 
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
 
     ok = df[df["status"] != "failed"]
     steps = ok["num_steps"].to_numpy(float)

@@ -6,7 +6,7 @@ state y = (θ (8), [l (8)], θ̇ (8), [l̇ (8)]) in SI units (l in m, unscaled, 
 that (rtol, atol) mean the same as for scipy. No T1 rotation.
 
 * Pulse: the T1 acceleration samples interpolated linearly (``casadi.interpolant(..., "linear")``,
-  the same interpolation as ``np.interp`` / ``neckjax.pulse.Pulse.accel``), held outside the samples.
+  the same interpolation as ``np.interp`` / ``neckjax.simulation.pulse.Pulse.accel``), held outside the samples.
 * Kinks: the integration is restarted at the pulse's known kinks inside (t0, t_end) (one CVODES
   integrator per segment, chained), as neckjax steps onto them (``jump_ts``).
 * Code: with a C compiler (``$CC``, ``gcc`` or ``cc`` on the PATH) the integrator's functions (RHS,

@@ -2,7 +2,7 @@
 
     python benchmarks/thesis_tables.py   # writes benchmarks/results/thesis_tables.md
 
-Peaks are over the primary excursion (``neckjax.peaks``). The thesis drove the model with FE-derived
+Peaks are over the primary excursion (``neckjax.metrics.peaks``). The thesis drove the model with FE-derived
 T1 pulses (ch. 3/4) and a measured sled pulse (ch. 5) that are not published; the built-in cases are
 half-sine reconstructions, so agreement in magnitude, not in time history, is what can be expected.
 """
@@ -15,8 +15,8 @@ import time
 import numpy as np
 
 import neckjax as nj
-from neckjax import peaks
-from neckjax._atomic import write_text
+from neckjax.metrics import peaks
+from neckjax.core.atomic import write_text
 
 # Thesis values (|x| mm, |z| mm, rot deg, time ms) for the MBD models.
 THESIS = {

@@ -8,7 +8,7 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-from neckjax import compile_cache as _compile_cache
+from neckjax.core import compile_cache as _compile_cache
 
 # before anything is compiled: JAX fixes its persistent cache at the first compilation
 _compile_cache.enable()
@@ -28,8 +28,8 @@ from neckjax.model.params import load_params as load_params
 from neckjax.model.params import sagittal as sagittal
 from neckjax.model.params import save_params as save_params
 from neckjax.model.params import with_head_mass as with_head_mass
-from neckjax.pulse import Pulse as Pulse
-from neckjax.pulse import builtin as builtin
+from neckjax.simulation.pulse import Pulse as Pulse
+from neckjax.simulation.pulse import builtin as builtin
 from neckjax.io import read_pulse as read_pulse
-from neckjax.solve import Response as Response
-from neckjax.solve import simulate as simulate
+from neckjax.simulation.simulate import Response as Response
+from neckjax.simulation.simulate import simulate as simulate

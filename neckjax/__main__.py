@@ -1,3 +1,3 @@
-from neckjax.cli import main
+from neckjax.cli.main import main
 
 raise SystemExit(main())

@@ -29,7 +29,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import neckjax as nj
-from neckjax import peaks, plots
+from neckjax.metrics import peaks
+from neckjax.figures import plots
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"  # SMOKE=1 (CI): fewer variants
 

@@ -30,8 +30,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import neckjax
-from neckjax import experiments as E
-from neckjax.corridor import plot_vs_corridor
+from neckjax.experiments import catalog as E
+from neckjax.experiments.corridor import plot_vs_corridor
 from neckjax.io import datasets
 
 SMOKE = os.environ.get("SMOKE", "1") != "0"

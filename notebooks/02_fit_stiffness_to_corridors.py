@@ -35,8 +35,8 @@ import numpy as np
 import pandas as pd
 
 import neckjax as nj
-from neckjax import experiments
-from neckjax.corridor import plot_vs_corridor
+from neckjax.experiments import catalog as experiments
+from neckjax.experiments.corridor import plot_vs_corridor
 from neckjax.fit.config import load_config, validate
 from neckjax.fit.run import run_fit
 

@@ -36,8 +36,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
-from neckjax import injury
-from neckjax import population as pop
+from neckjax.metrics import injury
+from neckjax.studies import population as pop
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"  # SMOKE=1 (CI): 16 members, 200 ms
 
@@ -49,7 +49,7 @@ def find_study(name="studies/rear_population.toml"):
     for base in (Path.cwd(), Path.cwd().parent, Path(neckjax.__file__).resolve().parent.parent):
         if (base / name).exists():
             return (base / name).resolve()
-    from neckjax._config import resolve_shipped  # the copy shipped inside the installed package
+    from neckjax.core.resources import resolve_shipped  # the copy shipped inside the installed package
 
     if resolve_shipped(name).exists():
         return resolve_shipped(name).resolve()

@@ -36,9 +36,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import neckjax as nj
-from neckjax import injury
-from neckjax import sensitivity as sens
-from neckjax.commands.sensitivity import load as load_sensitivity_config
+from neckjax.metrics import injury
+from neckjax.studies import sensitivity as sens
+from neckjax.cli.commands.sensitivity import load as load_sensitivity_config
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"  # SMOKE=1 (CI): short window, 2 criteria, tiny Sobol
 
@@ -48,7 +48,7 @@ def find_study(name="studies/rear_sensitivity.toml"):
     for base in (Path.cwd(), Path.cwd().parent, Path(nj.__file__).resolve().parent.parent):
         if (base / name).exists():
             return (base / name).resolve()
-    from neckjax._config import resolve_shipped  # the copy shipped inside the installed package
+    from neckjax.core.resources import resolve_shipped  # the copy shipped inside the installed package
 
     if resolve_shipped(name).exists():
         return resolve_shipped(name).resolve()

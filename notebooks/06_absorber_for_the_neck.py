@@ -41,6 +41,7 @@ from neckjax.design.absorber import CrushCurve
 from neckjax.design.chain import neck_criteria
 from neckjax.design.seat import seat_response
 from neckjax.frustum import FrustumDesign
+from neckjax.metrics import injury
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"
 case = nj.builtin("rear-32kmh")
@@ -142,8 +143,8 @@ ax[0].plot(t, np.asarray(seat.a_seat), label="seat (T1)")
 ax[0].set(xlim=(0, 200), xlabel="t [ms]", ylabel="a_x [m/s²]")
 ax[0].legend()
 for r_, lab in ((rigid_resp, "rigid"), (resp, "absorber")):
-    a_rel, v_rel = nj.injury.nic_relative(r_)
-    ax[1].plot(np.asarray(r_.t) * 1e3, np.asarray(nj.injury.nic_series(a_rel, v_rel)), label=lab)
+    a_rel, v_rel = injury.nic_relative(r_)
+    ax[1].plot(np.asarray(r_.t) * 1e3, np.asarray(injury.nic_series(a_rel, v_rel)), label=lab)
 ax[1].set(xlabel="t [ms]", ylabel="NIC(t) [m²/s²]")
 ax[1].legend()
 fig.tight_layout()

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from neckjax.corridor import Corridor
-from neckjax.experiments import Channel, Experiment
+from neckjax.experiments.corridor import Corridor
+from neckjax.experiments.catalog import Channel, Experiment
 
 G0 = 9.80665
 DEG = math.pi / 180.0
@@ -20,8 +20,8 @@ PULSE_CFC = 60
 # ---- helpers -------------------------------------------------------------------------------------
 def _filtered_pulse(t, ax, az=None, theta=None, *, name, source, t_max=None):
     """Resample onto a 10 kHz grid from 0 [s], CFC 60 filter, build a Pulse."""
-    from neckjax.pulse import Pulse
-    from neckjax.signal import cfc_filter
+    from neckjax.simulation.pulse import Pulse
+    from neckjax.experiments.signal import cfc_filter
 
     t = np.asarray(t, float)
     t_end = t[-1] if t_max is None else min(t[-1], t_max)

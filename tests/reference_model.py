@@ -394,7 +394,7 @@ class RefInput:
 
     @classmethod
     def from_pulse(cls, pulse) -> "RefInput":
-        """From a ``neckjax.pulse.Pulse``: its real samples only (the arrays may be padded)."""
+        """From a ``neckjax.simulation.pulse.Pulse``: its real samples only (the arrays may be padded)."""
         if hasattr(pulse, "samples"):
             s = pulse.samples()
         else:

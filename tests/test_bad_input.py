@@ -1,4 +1,4 @@
-"""Bad input through the CLI (in-process ``neckjax.cli.main``): never a traceback, never a silently
+"""Bad input through the CLI (in-process ``neckjax.cli.main.main``): never a traceback, never a silently
 wrong answer. Each case checks the exit status, that stderr names the offending path, column or
 option (and stdout stays empty), and that no output is written."""
 
@@ -11,8 +11,8 @@ import os
 import numpy as np
 import pytest
 
-from neckjax import _atomic
-from neckjax.cli import COMMANDS, _parser, main
+from neckjax.core import atomic as _atomic
+from neckjax.cli.main import COMMANDS, _parser, main
 
 T = np.linspace(0.0, 0.15, 151)
 A = 60.0 * np.sin(np.pi * np.clip(T / 0.1, 0, 1))  # half-sine, 6 g, 100 ms

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from neckjax.cli import main
+from neckjax.cli.main import main
 
 
 def test_simulate_case_writes_outputs(tmp_path, capsys):

@@ -26,7 +26,7 @@ def test_simulate_executable_is_written_to_the_cache(tmp_path):
 
 
 def test_opt_out(tmp_path, monkeypatch):
-    from neckjax import compile_cache
+    from neckjax.core import compile_cache
 
     monkeypatch.setenv("NECKJAX_NO_COMPILE_CACHE", "1")
     assert compile_cache.enable(tmp_path / "x") is None

@@ -5,8 +5,8 @@ import json
 from pathlib import Path
 
 import neckjax as nj
-from neckjax import injury
-from neckjax._config import shipped_dir
+from neckjax.metrics import injury
+from neckjax.core.resources import shipped_dir
 from neckjax.io import datasets as D
 
 FIX = Path(__file__).parent / "fixtures" / "thesis_params_before_data_tables.json"

@@ -204,7 +204,7 @@ def test_fsu_tables():
 
 # ---- CLI -----------------------------------------------------------------------------------------
 def test_cli_data(capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     assert main(["data", "list"]) == 0
     out = capsys.readouterr().out
@@ -219,7 +219,7 @@ def test_cli_data(capsys):
 
 
 def test_cli_data_fetch_hash_mismatch(tmp_path, monkeypatch, capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     monkeypatch.setenv("NECKJAX_DATA_MIRROR", str(_fake_mirror(tmp_path, corrupt="1.8ms.csv")))
     assert main(["data", "fetch", "stemper2004-rear"]) == 2

@@ -213,7 +213,7 @@ def test_bad_configs_raise_naming_file_key_and_unit(tmp_path, edit, message):
 
 
 def test_cli_reports_bad_config_in_one_line(tmp_path, capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     assert main(["design", str(tmp_path / "missing.toml")]) == 2
     err = capsys.readouterr().err
@@ -280,7 +280,7 @@ def test_end_to_end_vmap_equals_loop_and_target_design():
 def test_cli_design_writes_outputs(tmp_path):
     import json
 
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     out = tmp_path / "out"
     assert main(["design", "--out", str(out), "--no-optimise", "--no-plots"]) == 0

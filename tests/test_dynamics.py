@@ -11,7 +11,7 @@ import pytest
 import neckjax as nj
 from neckjax.model import stiffness
 from neckjax.model.dynamics import N_LINKS, HeadNeck, initial_state, n_coords, unpack
-from neckjax.solve import _TRACES
+from neckjax.simulation.simulate import _TRACES
 
 MODELS = ["1dof", "2dof"]
 LAWS = ["camacho", "thesis"]

@@ -1,11 +1,11 @@
-"""Experiment files (experiments/*.toml, neckjax.experiment_file): the shipped files reproduce the
+"""Experiment files (experiments/*.toml, neckjax.experiments.files): the shipped files reproduce the
 Python-built experiments exactly; loader guards reject mislabelled units and frames."""
 
 import numpy as np
 import pytest
 
 import reference_experiments as ref
-from neckjax import experiments as E
+from neckjax.experiments import catalog as E
 
 
 def _same_experiment(a, b):
@@ -121,7 +121,7 @@ def test_degrees_that_are_radians_fail(tmp_path):
     deg = np.loadtxt(OWN / "sled.csv", delimiter=",", skiprows=2)[:, 3]
     _csv(tmp_path, {"rot": np.radians(deg)})
     f = _write(tmp_path, _rot_channel("deg"))
-    from neckjax.experiment_file import ExperimentFileError
+    from neckjax.experiments.files import ExperimentFileError
 
     with pytest.raises(ExperimentFileError, match=r"sled\.csv.*channel rot.*'deg'.*radians"):
         E.load(str(f))
@@ -132,7 +132,7 @@ def test_degrees_that_are_radians_fail(tmp_path):
 
 def test_wrong_quantity_unit_and_missing_sign(tmp_path):
     _csv(tmp_path, {"rot": np.zeros(201)})
-    from neckjax.experiment_file import ExperimentFileError
+    from neckjax.experiments.files import ExperimentFileError
 
     with pytest.raises(ExperimentFileError, match=r"exp\.toml: input\.ax\.unit: unknown "
                        r"acceleration unit 'deg'.*'g'"):
@@ -156,7 +156,7 @@ grid = {{ dt = 0.001, t_end = 0.2 }}
 
 
 def test_sled_relative_displacement_declared_t1_relative_fails(tmp_path):
-    from neckjax.experiment_file import ExperimentFileError
+    from neckjax.experiments.files import ExperimentFileError
 
     t = np.arange(201) * 1e-3
     rel = 150.0 * np.sin(np.pi * t / 0.2) ** 2  # head rel. T1 [mm]
@@ -176,7 +176,7 @@ def test_sled_relative_displacement_declared_t1_relative_fails(tmp_path):
 def test_isomme_header_unit_and_dimension_are_checked(tmp_path):
     import shutil
 
-    from neckjax.experiment_file import ExperimentFileError
+    from neckjax.experiments.files import ExperimentFileError
 
     shutil.copytree(OWN / "ISO01", tmp_path / "ISO01")
     text = (OWN / "own_isomme.toml").read_text()
@@ -198,7 +198,7 @@ def test_cli_rate_and_fit_an_experiment_file(tmp_path):
     fitted flexion stiffness stays near the thesis value."""
     import json
 
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     out = tmp_path / "rate"
     assert main(["rate", "--experiment", str(OWN / "own_csv.toml"), "--out", str(out),

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from neckjax import experiments as E
-from neckjax.corridor import Corridor, plot_vs_corridor
+from neckjax.experiments import catalog as E
+from neckjax.experiments.corridor import Corridor, plot_vs_corridor
 from neckjax.io.arcgen import read_response_curves
 from neckjax.io.datasets import fetch
 
@@ -52,7 +52,7 @@ def test_nbdl_input_pulse(nbdl):
     raw = read_response_curves(fetch("nbdl-frontal-15g", "NBDL 15g Frontal - T1 ZAccel.mat"))
     raw_mean = np.mean([np.interp(t, ti, yi) for ti, yi in zip(raw.t, raw.y)], axis=0) * G0
     # the input is the CFC 60 filtered mean of the subjects, so its peak is lower
-    from neckjax.signal import cfc_filter
+    from neckjax.experiments.signal import cfc_filter
 
     want = cfc_filter(raw_mean, 60, dt=1e-4)
     np.testing.assert_allclose(az, want - want[0], atol=0.05 * G0)
@@ -167,7 +167,7 @@ def test_rate_against_corridor_centre(nbdl):
 def test_cli_rate_kang_frontal(tmp_path, capsys):
     import json
 
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     out = tmp_path / "rate"
     assert main(["rate", "--experiment", "kang2018-frontal", "--law", "thesis", "--out", str(out)]) == 0

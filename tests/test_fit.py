@@ -135,8 +135,8 @@ def small_dynamic_problem():
         jnp.log(jnp.array([1.4, 0.8])))
     ts = np.arange(0, 0.11 + 1e-9, 0.005)
     r = neckjax.simulate(truth, case.pulse, ts=ts, rtol=1e-8, atol=1e-10)
-    from neckjax.corridor import Corridor
-    from neckjax.experiments import Channel, Experiment
+    from neckjax.experiments.corridor import Corridor
+    from neckjax.experiments.catalog import Channel, Experiment
 
     chans = {k: Channel(k, k, k, None, Corridor.from_mean_sd(ts, np.asarray(getattr(r, k)),
                                                                np.full(ts.size, s)), unit="")
@@ -341,7 +341,7 @@ def test_multistart_resume_gives_the_uninterrupted_result(static_problem, tmp_pa
 
 
 def test_fit_cli_static_writes_every_output(tmp_path, capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     out = tmp_path / "fsu"
     rc = main(["fit", str(FITS / "fsu_static.toml"), "--out", str(out), "--starts", "2",
@@ -371,7 +371,7 @@ def test_fit_cli_static_writes_every_output(tmp_path, capsys):
 
 
 def test_fit_cli_bad_file_is_a_clear_error(tmp_path, capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     bad = tmp_path / "bad.toml"
     bad.write_text((FITS / "fsu_static.toml").read_text().replace("[loss]", "[loss]\nsd_flor = 1"))

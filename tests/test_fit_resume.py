@@ -91,7 +91,7 @@ def test_progress_lines_when_not_a_terminal(static_problem, capsys):
 def test_dynamic_fit_cli_interrupted_and_resumed_reports_the_truth(tmp_path, monkeypatch, capsys):
     """The issue-11 case end to end: a dynamic fit (ODE solves) killed after its 2nd step and rerun
     gives the uninterrupted outputs: the same history.csv (from step 0), params.json and loss line."""
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     cfg = (FITS / "synthetic_recovery.toml").read_text()
     cfg = cfg.replace("window = [0.0, 0.2]", "window = [0.0, 0.12]")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import neckjax  # noqa: F401  (float64)
-from neckjax.cli import main
+from neckjax.cli.main import main
 from neckjax.frustum import table_7_1
 from neckjax.frustum.design import (
     evaluate,

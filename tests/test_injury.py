@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import neckjax as nj
-from neckjax import injury
+from neckjax.metrics import injury
 
 
 class _Loads(eqx.Module):

@@ -245,7 +245,7 @@ def test_segment_lookup_equals_binary_search(kind):
     import jax
     import jax.numpy as jnp
 
-    from neckjax.pulse import Pulse
+    from neckjax.simulation.pulse import Pulse
 
     rng = np.random.default_rng(3)
     t = {"uniform": np.arange(0.0, 0.3, 1e-4),
@@ -260,7 +260,7 @@ def test_segment_lookup_equals_binary_search(kind):
     if kind == "clustered":  # 6 samples within 5 ns of each other: binary search, not the table
         assert pulse.lookup_steps == 0
     else:
-        from neckjax.pulse import MAX_LOOKUP_STEPS
+        from neckjax.simulation.pulse import MAX_LOOKUP_STEPS
 
         assert 1 <= pulse.lookup_steps <= (1 if kind == "uniform" else MAX_LOOKUP_STEPS)
 
@@ -268,7 +268,7 @@ def test_segment_lookup_equals_binary_search(kind):
 def test_stack_pulses_unifies_the_lookup():
     import jax.numpy as jnp
 
-    from neckjax.pulse import Pulse, stack_pulses
+    from neckjax.simulation.pulse import Pulse, stack_pulses
 
     a = Pulse.from_arrays(np.linspace(0.0, 0.1, 200), np.ones(200))
     t = np.sort(np.r_[np.linspace(0.0, 0.1, 198), 0.05 + 1e-7, 0.05 + 2e-7])

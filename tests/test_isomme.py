@@ -63,8 +63,8 @@ def test_bad_channel_files_name_file_and_line(tmp_path):
 
 def test_isomme_radians_labelled_degrees_in_the_header_fail(tmp_path):
     """A header that says 'deg' over a history below 2 deg (radians) is caught like a declared unit."""
-    from neckjax import experiments as E
-    from neckjax.experiment_file import ExperimentFileError
+    from neckjax.experiments import catalog as E
+    from neckjax.experiments.files import ExperimentFileError
 
     shutil.copytree(ISO.parent, tmp_path / "own")
     f = tmp_path / "own" / "ISO01" / "Channel" / "ISO01.003"

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 
 import neckjax as nj
-from neckjax import population as pop
-from neckjax.cli import main
+from neckjax.studies import population as pop
+from neckjax.cli.main import main
 
 # Tiny and short: 4 members in 2 chunks, 50 ms with 20-40 ms pulses (one compile for the file).
 TINY = {
@@ -165,7 +165,7 @@ def test_full_run_results(full_run):
     p0 = pop.member_params(pop._nominal(cfg), m, cfg, [0])
     import jax
 
-    from neckjax import injury
+    from neckjax.metrics import injury
 
     p0 = jax.tree_util.tree_map(lambda x: x[0], p0)
     pulse = jax.tree_util.tree_map(lambda x: x[0], pop.member_pulses(m, cfg, [0]))
@@ -336,7 +336,7 @@ def test_solver_name_reaches_simulate(monkeypatch):
     """``solver.solver`` is passed to ``simulate(solver=NAME)``; without it ``solver`` is not passed."""
     import jax
 
-    import neckjax.solve
+    import neckjax.simulation.simulate
 
     seen = []
 
@@ -347,7 +347,7 @@ def test_solver_name_reaches_simulate(monkeypatch):
         seen.append(kwargs)
         raise Traced
 
-    monkeypatch.setattr(neckjax.solve, "simulate", fake_simulate)
+    monkeypatch.setattr(neckjax.simulation.simulate, "simulate", fake_simulate)
     cfg = pop.validate_config(TINY)
     m = pop.sample(cfg)
     params = pop.member_params(pop._nominal(cfg), m, cfg, [0, 1])

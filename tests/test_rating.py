@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from neckjax.rating import ISO18571Params, iso18571, iso18571_arrays, soft_iso18571
+from neckjax.metrics.rating import ISO18571Params, iso18571, iso18571_arrays, soft_iso18571
 
 FIX = Path(__file__).parent / "fixtures"
 

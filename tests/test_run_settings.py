@@ -1,5 +1,5 @@
 """params.json carries the run settings (model, plane, law, limits, solver, tolerances) and
-`--params` applies them unless a flag overrides (neckjax._run)."""
+`--params` applies them unless a flag overrides (neckjax.simulation.records)."""
 
 import argparse
 import json
@@ -7,7 +7,7 @@ import json
 import numpy as np
 
 import neckjax as nj
-from neckjax import _run
+from neckjax.simulation import records as _run
 
 
 def _args(**kw):
@@ -54,7 +54,7 @@ def test_flags_override_the_file_and_say_so(tmp_path, capsys):
 def test_simulate_params_uses_the_run_settings(tmp_path, capsys):
     """`neckjax simulate --params` re-simulates with the file's law, limits and tolerances: the
     curves equal a direct simulate() with those options, and summary.json records them."""
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     p = _params_file(tmp_path)
     out = tmp_path / "sim"

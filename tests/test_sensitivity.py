@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import neckjax as nj
-from neckjax import sensitivity as sens
+from neckjax.studies import sensitivity as sens
 
 PROBLEM = {"names": ["x1", "x2", "x3"], "bounds": [[-math.pi, math.pi]] * 3}
 
@@ -77,7 +77,7 @@ def test_criterion_gradients_match_central_differences():
     p0 = nj.sagittal()
     kw = dict(t_end=0.12, n_save=121, max_steps=4096)
     values, grads = sens.criterion_gradients(p0, case.pulse, names=("NIC", "Nkm"), **kw)
-    from neckjax import injury
+    from neckjax.metrics import injury
 
     def crit(p, name):
         return float(injury.criteria(nj.simulate(p, case.pulse, **kw), temperature=0.01)[name])
@@ -94,7 +94,7 @@ def test_criterion_gradients_match_central_differences():
 
 
 def test_cli_sensitivity_config_errors(tmp_path, capsys):
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     cfg = tmp_path / "s.toml"
     cfg.write_text("[sobol]\nn = 4\n[sobol.factors]\nneck_length = [0.1, 0.2]\n")
@@ -112,7 +112,7 @@ def test_cli_sensitivity_config_errors(tmp_path, capsys):
 def test_cli_sensitivity_sobol_on_the_neck_model(tmp_path):
     import pandas as pd
 
-    from neckjax.cli import main
+    from neckjax.cli.main import main
 
     cfg = tmp_path / "s.toml"
     cfg.write_text("[sobol]\nn = 8\nbatch_size = 16\nt_end = 0.15\n"

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from neckjax.signal import CFC_CLASSES, cfc_filter, cfc_gain, j211_coefficients, sample_period
+from neckjax.experiments.signal import CFC_CLASSES, cfc_filter, cfc_gain, j211_coefficients, sample_period
 
 
 def _steady_gain(f, cfc, dt, n_periods=40):

@@ -15,13 +15,13 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from neckjax import injury
+from neckjax.metrics import injury
 from neckjax.design.absorber import ABSORBER_OPTIONS, CrushCurve, crush_curve
 from neckjax.design.seat import SeatResponse, rigid_response, seat_pulse, seat_response
 from neckjax.frustum.params import CrushOptions, FrustumDesign
 from neckjax.model.params import NeckParams
-from neckjax.pulse import Pulse
-from neckjax.solve import Response, simulate
+from neckjax.simulation.pulse import Pulse
+from neckjax.simulation.simulate import Response, simulate
 
 __all__ = ["ChainOptions", "Evaluation", "evaluate", "evaluate_rigid", "neck_criteria", "CRITERIA"]
 
@@ -41,7 +41,7 @@ class ChainOptions(eqx.Module):
         rtol, atol: neck ODE tolerances. solver: ``None`` = ``simulate``'s default.
         nic_window: NIC window [s] (Boström: the first 150 ms).
         temperature: ``None`` = exact maxima over time; ``T > 0``: smooth log-sum-exp maxima
-            (``neckjax.injury.smooth_max``), an upper bound within ``T log n``.
+            (``neckjax.metrics.injury.smooth_max``), an upper bound within ``T log n``.
         max_steps: neck ODE step limit.
     """
 
@@ -106,7 +106,7 @@ def evaluate(
     Args:
         design: one absorber (SI; leaves may be batched under ``jax.vmap``).
         n_absorbers: N > 0 absorbers in parallel (real: the force scales with it) [-].
-        vehicle: vehicle (sled) x acceleration as a :class:`~neckjax.pulse.Pulse` [m/s²].
+        vehicle: vehicle (sled) x acceleration as a :class:`~neckjax.simulation.pulse.Pulse` [m/s²].
         params: neck parameters. seat_mass: seat + occupant mass m [kg].
         stroke_efficiency: η, usable stroke ``η L`` [-]. k_bottom: bottoming stiffness [N/m].
     """

@@ -61,7 +61,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from neckjax._config import read_toml
+from neckjax.core.resources import read_toml
 from neckjax.design.chain import ChainOptions
 from neckjax.design.optimize import DESIGN_VARIABLES, DesignSpace
 from neckjax.frustum.design import foam_density
@@ -146,7 +146,7 @@ def load_config(path: str | Path) -> DesignConfig:
     """
     import neckjax as nj
     from neckjax.io import read_pulse
-    from neckjax.pulse import CASE_NAMES, builtin
+    from neckjax.simulation.pulse import CASE_NAMES, builtin
 
     path = Path(path)
     data = read_toml(path, "design config")

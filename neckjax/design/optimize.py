@@ -39,7 +39,7 @@ from neckjax.design.chain import CRITERIA, ChainOptions, evaluate, evaluate_rigi
 from neckjax.frustum.design import with_foam_strength
 from neckjax.frustum.params import FrustumDesign
 from neckjax.model.params import NeckParams
-from neckjax.pulse import Pulse
+from neckjax.simulation.pulse import Pulse
 
 __all__ = ["DESIGN_VARIABLES", "DesignSpace", "DesignProblem", "OptimisationResult", "optimise"]
 

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 
 from neckjax.design.absorber import CrushCurve, curve_force
-from neckjax.pulse import Pulse
+from neckjax.simulation.pulse import Pulse
 
 __all__ = ["SeatResponse", "seat_response", "rigid_response", "seat_pulse"]
 

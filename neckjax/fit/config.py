@@ -8,10 +8,10 @@ a ``ValueError`` that names the file and the key.
 
 Experiment entries:
 
-* a named experiment of :mod:`neckjax.experiments` (``nbdl15g``, ``stemper2004-1.8``,
+* a named experiment of :mod:`neckjax.experiments.catalog` (``nbdl15g``, ``stemper2004-1.8``,
   ``kang2018-frontal``, ``kang2018-lateral``) with ``channels = {name = weight}`` and an optional
   ``window = [t0, t1]`` [s]; or ``name = "FILE.toml"``, an experiment file
-  (:mod:`neckjax.experiment_file`) relative to the fit file. ``inputs = "subjects"`` (``nbdl15g``)
+  (:mod:`neckjax.experiments.files`) relative to the fit file. ``inputs = "subjects"`` (``nbdl15g``)
   simulates every volunteer on their own T1 input and compares each response with the corridor,
   each with weight 1/n (the default ``"mean"`` simulates the point-wise mean input once): the
   corridor is the spread of the responses to the individual inputs, and for a nonlinear model the
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from neckjax._config import read_toml
+from neckjax.core.resources import read_toml
 
 __all__ = ["FitConfig", "load_config", "validate", "build_problem", "nominal_params"]
 
@@ -199,7 +199,7 @@ def _labels(cfg):
 
 
 def _validate_experiment(src, where, e, kind):
-    from neckjax import experiments as ex
+    from neckjax.experiments import catalog as ex
 
     _check_keys(src, where, e, EXPERIMENT_KEYS)
     if "name" not in e:
@@ -242,7 +242,7 @@ def _validate_experiment(src, where, e, kind):
         if "source" not in e:
             raise _err(src, f"{where}.source", "synthetic data need a source input (a built-in "
                        "case such as 'rear-32kmh' or an experiment name)")
-        from neckjax.pulse import CASE_NAMES
+        from neckjax.simulation.pulse import CASE_NAMES
 
         if e["source"] not in ex.NAMES and e["source"] not in CASE_NAMES:
             raise _err(src, f"{where}.source", f"unknown case or experiment {e['source']!r}")
@@ -328,8 +328,8 @@ def _synthetic_experiment(cfg: FitConfig, e: dict, nominal, options):
     import jax.numpy as jnp
 
     import neckjax
-    from neckjax import experiments as ex
-    from neckjax.corridor import Corridor
+    from neckjax.experiments import catalog as ex
+    from neckjax.experiments.corridor import Corridor
     from neckjax.fit.parameters import FreeParameter
 
     if e["source"] in ex.NAMES:
@@ -376,7 +376,7 @@ def _synthetic_experiment(cfg: FitConfig, e: dict, nominal, options):
 
 
 def _response_field(cfg, name):
-    import neckjax.solve as solve
+    import neckjax.simulation.simulate as solve
 
     from neckjax.model.params import JOINT_NAMES
 
@@ -395,7 +395,7 @@ def build_problem(cfg: FitConfig):
 
     Returns ``(problem, info)``; ``info`` holds the synthetic truth parameters where there are any.
     """
-    from neckjax import experiments as ex
+    from neckjax.experiments import catalog as ex
     from neckjax.fit.objective import DynamicProblem, FitExperiment, StaticProblem, make_targets
     from neckjax.fit.parameters import FreeParameter, ParameterMap
 
@@ -417,7 +417,7 @@ def build_problem(cfg: FitConfig):
             exp, truth = _synthetic_experiment(cfg, e, nominal, options)
             info.setdefault("truth", []).append(truth)
         elif str(e["name"]).endswith(".toml"):  # an experiment file, relative to the fit file
-            from neckjax._config import resolve_shipped
+            from neckjax.core.resources import resolve_shipped
 
             p = cfg.base_dir / e["name"]
             exp = ex.load(str(p if p.exists() else resolve_shipped(e["name"])))

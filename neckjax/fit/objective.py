@@ -9,7 +9,7 @@ channel gives the SD-normalised corridor residuals
 with ȳ the corridor centre (experimental mean), s its half-width (1 SD for mean ± SD corridors,
 half the polygon width for digitised corridors), ``s_floor = sd_floor · max s`` (keeps the near-zero
 SD at t = 0 from dominating) and w the channel weight. The optional rating term is
-``Σ w (1 − soft ISO/TS 18571)`` per channel (:func:`neckjax.rating.soft_iso18571`); it is not a sum
+``Σ w (1 − soft ISO/TS 18571)`` per channel (:func:`neckjax.metrics.rating.soft_iso18571`); it is not a sum
 of squares, so LM cannot use it.
 
 **Static** (:class:`StaticProblem`, ``fits/fsu_static.toml``): the Camacho law inverted,
@@ -41,7 +41,7 @@ DEG = math.pi / 180.0
 BAD_RESIDUAL = 1e3  #: residual assigned to every point of a failed solve (rejects the step)
 
 
-from neckjax._eqx_errors import lenient_errors  # noqa: E402  (re-exported for the fit)
+from neckjax.core.errors import lenient_errors  # noqa: E402  (re-exported for the fit)
 
 
 def lenient(f):
@@ -134,16 +134,16 @@ class FitExperiment:
     for the reports (ratings, overlays).
     """
 
-    experiment: object  #: neckjax.experiments.Experiment
+    experiment: object  #: neckjax.experiments.catalog.Experiment
     ts: np.ndarray
     targets: list[Target]
     subjects: tuple[str, ...] = ()
-    pulses: object = None  #: batched neckjax.pulse.Pulse, one member per subject
+    pulses: object = None  #: batched neckjax.simulation.pulse.Pulse, one member per subject
 
     @classmethod
     def with_subjects(cls, experiment, ts, targets, pulses: dict) -> "FitExperiment":
         """Per-subject inputs ``{id: Pulse}`` (same sample count) for ``experiment``'s targets."""
-        from neckjax.pulse import stack_pulses
+        from neckjax.simulation.pulse import stack_pulses
 
         if not pulses:
             raise ValueError(f"experiment {experiment.name!r}: no subject inputs")
@@ -240,7 +240,7 @@ class DynamicProblem:
         return jnp.concatenate([self._data_residuals(z), self.pmap.prior_residuals(z)])
 
     def _rating_from(self, y):
-        from neckjax.rating import soft_iso18571
+        from neckjax.metrics.rating import soft_iso18571
 
         total = 0.0
         for tg, yt in zip(self.targets, self._split(y)):
@@ -281,7 +281,7 @@ class DynamicProblem:
 
     def iso_ratings(self, z, responses=None) -> dict[str, dict[str, float]]:
         """Exact ISO/TS 18571 per experiment and fitted channel (of ``responses`` if given)."""
-        from neckjax.experiments import rate
+        from neckjax.experiments.catalog import rate
 
         out = {}
         responses = self.responses(z) if responses is None else responses

@@ -52,7 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from neckjax._atomic import write_json
+from neckjax.core.atomic import write_json
 from neckjax.fit.objective import lenient
 
 __all__ = ["OptimizerSettings", "StartResult", "run_start", "start_points", "run_multistart"]

@@ -31,7 +31,7 @@ import time
 import jax.numpy as jnp
 import numpy as np
 
-from neckjax._atomic import savefig, write_json, write_text
+from neckjax.core.atomic import savefig, write_json, write_text
 
 __all__ = ["run_fit"]
 
@@ -70,7 +70,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
     from neckjax.fit.uncertainty import profile as profile_fn
     from neckjax.model.params import save_params
 
-    from neckjax._atomic import Outputs, check_out_dir
+    from neckjax.core.atomic import Outputs, check_out_dir
 
     t_start = time.perf_counter()
     folder = check_out_dir(out_dir)
@@ -280,7 +280,7 @@ def _plot_dynamic(problem, before, after, out):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from neckjax.corridor import plot_vs_corridor
+    from neckjax.experiments.corridor import plot_vs_corridor
 
     for k, fe in enumerate(problem.experiments):
         chans = list(dict.fromkeys(t.channel for t in fe.targets))
@@ -434,8 +434,8 @@ def _report_md(s, unc, prof) -> str:
 
 
 def _run_block(cfg, params) -> dict:
-    """The run settings the fitted set belongs to (``params.json`` "run", :mod:`neckjax._run`)."""
-    from neckjax import _run
+    """The run settings the fitted set belongs to (``params.json`` "run", :mod:`neckjax.simulation.records`)."""
+    from neckjax.simulation import records as _run
 
     m = cfg["model"]
     return _run.block(command="fit", source=str(cfg.source), plane=params.plane, model=m["model"],

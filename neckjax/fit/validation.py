@@ -2,9 +2,9 @@
 
 :func:`nbdl_subject_check`: the NBDL 15 g fit uses the mean T1 input of the 7 volunteers; this
 simulates the fitted model on each volunteer's **own** T1 input (x/z acceleration and rotation,
-:func:`neckjax.experiments.nbdl15g_subject_pulses`) and reports, per subject and channel, the
+:func:`neckjax.experiments.catalog.nbdl15g_subject_pulses`) and reports, per subject and channel, the
 fraction of the window's samples that lie inside the mean ± 1 SD corridor
-(:meth:`neckjax.corridor.Corridor.fraction_inside`), for head x and z relative to T1, the head
+(:meth:`neckjax.experiments.corridor.Corridor.fraction_inside`), for head x and z relative to T1, the head
 rotation in space and the neck angle (head relative to T1, ``head_rot_t1``).
 
 For scale: the volunteers' own curves lie inside their ±1 SD corridor for 68-71 % of the 0-200 ms
@@ -25,7 +25,7 @@ def nbdl_subject_check(params, *, channels=CHANNELS, window=(0.0, 0.2),
                        dt: float = 0.002, **options) -> list[dict]:
     """Rows ``{subject, channel, fraction_inside, ok}`` (``options`` go to ``neckjax.simulate``)."""
     import neckjax
-    from neckjax import experiments as ex
+    from neckjax.experiments import catalog as ex
 
     exp = ex.load("nbdl15g")
     ts = np.arange(int(round(window[1] / dt)) + 1) * dt

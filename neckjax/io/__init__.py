@@ -4,7 +4,7 @@ Sub-modules: ``lsdyna`` (keyword load curves), ``pulse_csv`` (pulse CSVs with un
 ``datasets`` (registry and fetching of the public experimental data), ``arcgen`` (ARCGen .mat
 files), ``safer`` (SAFER semicolon CSVs with corridor polygons), ``fsu`` (moment-angle tables).
 They are imported on use, so ``import neckjax.io`` stays cheap. Readers return
-:class:`~neckjax.pulse.Pulse` objects; ``neckjax.pulse`` imports no reader (no import circle).
+:class:`~neckjax.simulation.pulse.Pulse` objects; ``neckjax.simulation.pulse`` imports no reader (no import circle).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from neckjax.pulse import Pulse
+    from neckjax.simulation.pulse import Pulse
 
 __all__ = ["read_pulse"]
 
@@ -43,7 +43,7 @@ def read_pulse(path: str | Path, *, shift_time: bool = False, force: bool = Fals
     """
     import numpy as np
 
-    from neckjax.pulse import (
+    from neckjax.simulation.pulse import (
         ONSET_KINKS, T0_TOLERANCE, Pulse, PulseFileError, _at_rest_until, _rest_end, implausible,
     )  # fmt: skip
 

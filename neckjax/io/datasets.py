@@ -90,7 +90,7 @@ def _load_registry() -> dict[str, Dataset]:
     """Read the registry file ``data/datasets.toml`` (``neckjax/_data`` in a wheel)."""
     import tomllib
 
-    from neckjax._config import shipped_dir
+    from neckjax.core.resources import shipped_dir
 
     d = shipped_dir("data")
     path = None if d is None else d / "datasets.toml"

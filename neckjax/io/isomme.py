@@ -20,7 +20,7 @@ The ``Channel frequency class`` header line, where present, wins over the code's
 
 Values are returned in the file's unit (``Channel.unit``) and the SAE J211 / ISO 6487 axes of the
 test (x forward, y right, z down): converting to SI and to the model frame (z up) is the job of the
-experiment file, which declares the sign (:mod:`neckjax.experiment_file`). Errors name the file
+experiment file, which declares the sign (:mod:`neckjax.experiments.files`). Errors name the file
 and the line.
 """
 

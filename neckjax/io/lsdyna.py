@@ -263,7 +263,7 @@ def read_key_pulse(path: str | os.PathLike, *, time_unit: str, accel_unit: str,
                    curve: int | str | None = None, direction: str = "x",
                    apply_scale: bool = True, duplicate_times: str = "mean",
                    name: str | None = None):
-    """Read a T1 acceleration pulse from an LS-DYNA load curve into a :class:`neckjax.pulse.Pulse`.
+    """Read a T1 acceleration pulse from an LS-DYNA load curve into a :class:`neckjax.simulation.pulse.Pulse`.
 
     Parameters
     ----------
@@ -284,13 +284,13 @@ def read_key_pulse(path: str | os.PathLike, *, time_unit: str, accel_unit: str,
         if False they refer to the raw tabulated numbers (the scale and offset fields are ignored).
     duplicate_times : {"mean", "error"}
         Digitised curves sometimes repeat an abscissa (the Kang 2018 pulse does, at 2.752 ms). A
-        :class:`~neckjax.pulse.Pulse` needs strictly increasing times, so with ``"mean"`` (default)
+        :class:`~neckjax.simulation.pulse.Pulse` needs strictly increasing times, so with ``"mean"`` (default)
         consecutive points with equal abscissa are merged into one point at the mean ordinate;
         ``"error"`` raises instead. A *decreasing* abscissa is always an error.
 
     Returns
     -------
-    neckjax.pulse.Pulse
+    neckjax.simulation.pulse.Pulse
         Times in [s], accelerations in [m/s²], no T1 rotation.
     """
     curves = read_key_curves(path)
@@ -308,7 +308,7 @@ def read_key_pulse(path: str | os.PathLike, *, time_unit: str, accel_unit: str,
         acc = -acc
     zeros = np.zeros_like(acc)
     ax, az = (acc, zeros) if d.endswith("x") else (zeros, acc)
-    from neckjax.pulse import Pulse
+    from neckjax.simulation.pulse import Pulse
 
     label = name or (c.title or f"{Path(path).stem}:{c.lcid}")
     return Pulse.from_arrays(t, ax, az, None, name=label, source=str(path))

@@ -157,9 +157,9 @@ def column_names(path: str | os.PathLike) -> dict[str, str]:
 
 
 def read_pulse_csv(path: str | os.PathLike, *, name: str | None = None):
-    """Read a T1 pulse CSV (units in the header) into a :class:`neckjax.pulse.Pulse` (SI)."""
+    """Read a T1 pulse CSV (units in the header) into a :class:`neckjax.simulation.pulse.Pulse` (SI)."""
     arr = read_pulse_csv_arrays(path)
-    from neckjax.pulse import Pulse
+    from neckjax.simulation.pulse import Pulse
 
     n = arr["t"].shape[0]
     ax = arr.get("ax", np.zeros(n))

@@ -150,10 +150,10 @@ def initial_state(model: str, dtype=jnp.float64, muscles: str = "none"):
 
 
 class HeadNeck(eqx.Module):
-    """Vector field dy/dt = f(t, y) of the head-neck model driven by a T1 :class:`~neckjax.pulse.Pulse`."""
+    """Vector field dy/dt = f(t, y) of the head-neck model driven by a T1 :class:`~neckjax.simulation.pulse.Pulse`."""
 
     params: NeckParams
-    pulse: "object"  # neckjax.pulse.Pulse
+    pulse: "object"  # neckjax.simulation.pulse.Pulse
     model: str = eqx.field(static=True, default="1dof")
     law: str = eqx.field(static=True, default="camacho")
     limits: str = eqx.field(static=True, default="smooth")

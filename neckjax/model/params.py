@@ -203,7 +203,7 @@ def _rev(values) -> np.ndarray:
 def _tables() -> dict[str, Any]:
     import tomllib
 
-    from neckjax._config import shipped_dir
+    from neckjax.core.resources import shipped_dir
 
     d = shipped_dir("data")
     path = None if d is None else d / "thesis_tables.toml"
@@ -328,9 +328,9 @@ def with_head_mass(params: NeckParams, head_mass, *, scale_inertia: bool = True)
 
 
 def save_params(params: NeckParams, path: str | Path, *, run: dict | None = None) -> None:
-    """Write ``params`` as JSON; ``run`` (:func:`neckjax._run.block`: model, plane, law, limits,
+    """Write ``params`` as JSON; ``run`` (:func:`neckjax.simulation.records.block`: model, plane, law, limits,
     solver, tolerances) is stored beside the values so that ``--params`` can reproduce the run."""
-    from neckjax._atomic import write_json
+    from neckjax.core.atomic import write_json
 
     write_json(path, params.to_dict() | ({"run": run} if run else {}))
 

@@ -17,13 +17,13 @@ from pathlib import Path
 
 from neckjax.model.dynamics import MODELS
 from neckjax.model.stiffness import LAWS, LIMITS
-from neckjax.pulse import CASE_NAMES
+from neckjax.simulation.pulse import CASE_NAMES
 
 DEFAULT_CASE = "rear-32kmh"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from neckjax.cli import positive_float, positive_int
+    from neckjax.cli.main import positive_float, positive_int
 
     p.epilog = (
         "Naming: the case 'frontal-15g' is a FRONTAL IMPACT (the head flexes forward in the sagittal "
@@ -55,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "median spacing <= 20 ms, peak 0.1 m/s^2-200 g, T1 rotation <= 1.5 rad); "
                         "default: stop with a message")  # fmt: skip
     # model/law/limits/gravity/rtol/atol/max-steps/solver: unset -> the run settings of --params,
-    # else neckjax._run.OPTIONS (1dof, camacho, smooth, no gravity, 1e-6, 1e-8, 16384, rodas5p)
+    # else neckjax.simulation.records.OPTIONS (1dof, camacho, smooth, no gravity, 1e-6, 1e-8, 16384, rodas5p)
     p.add_argument("--model", choices=MODELS, default=None,
                    help="1dof: one rotation per joint (8 coordinates); 2dof: + axial stretch (16) "
                         "(default 1dof)")  # fmt: skip
@@ -181,7 +181,8 @@ def run(args) -> int:
     import numpy as np
 
     import neckjax as nj
-    from neckjax import _atomic, peaks
+    from neckjax.core import atomic as _atomic
+    from neckjax.metrics import peaks
 
     _atomic.check_out_dir(args.out)
     if args.pulse is None and (args.shift_pulse or args.force):
@@ -190,7 +191,7 @@ def run(args) -> int:
         raise ValueError("--pulse-time-unit, --pulse-accel-unit and --pulse-curve need --pulse FILE")
     args.pulse_flagged, args.pulse_notes = False, []
     case, pulse, params, t_end = _load_inputs(args)
-    from neckjax import _run
+    from neckjax.simulation import records as _run
 
     _run.apply(args, args.params, command="simulate")  # flags > params.json > defaults, on args
     options = dict(model=args.model, law=args.law, limits=args.limits, gravity=args.gravity)
@@ -258,7 +259,7 @@ def run(args) -> int:
 
 
 def _figures(resp, summary):
-    from neckjax import plots
+    from neckjax.figures import plots
 
     title = f"{summary['case'] or summary['pulse_file']} — {summary['options']['model']}, " \
             f"{summary['options']['law']} law, {summary['options']['limits']} limits"  # fmt: skip

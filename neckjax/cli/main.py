@@ -1,6 +1,6 @@
 """Command-line front end: ``neckjax <command> ...``. No physics here.
 
-Each command lives in ``neckjax/commands/<name>.py`` and defines ``add_arguments(parser)`` and
+Each command lives in ``neckjax/cli/commands/<name>.py`` and defines ``add_arguments(parser)`` and
 ``run(args) -> int``. Modules are imported only when their command is used, so ``neckjax --help``
 stays fast.
 
@@ -17,14 +17,14 @@ import sys
 
 #: command name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "simulate": ("neckjax.commands.simulate", "simulate one head-neck response to a T1 pulse"),
-    "fit": ("neckjax.commands.fit", "fit stiffness, damping and lengths to experimental corridors"),
-    "frustum": ("neckjax.commands.frustum", "crush a foam-filled frustum absorber (thesis ch. 7)"),
-    "data": ("neckjax.commands.data", "list, fetch and describe the public experimental datasets"),
-    "rate": ("neckjax.commands.rate", "rate a model against an experiment's corridors (ISO/TS 18571)"),
-    "population": ("neckjax.commands.population", "run or resume an occupant population study (TOML)"),
-    "sensitivity": ("neckjax.commands.sensitivity", "criterion gradients, elasticities and Sobol' indices"),
-    "design": ("neckjax.commands.design", "design a frustum absorber seat for the neck (NIC, Nij, Nkm)"),
+    "simulate": ("neckjax.cli.commands.simulate", "simulate one head-neck response to a T1 pulse"),
+    "fit": ("neckjax.cli.commands.fit", "fit stiffness, damping and lengths to experimental corridors"),
+    "frustum": ("neckjax.cli.commands.frustum", "crush a foam-filled frustum absorber (thesis ch. 7)"),
+    "data": ("neckjax.cli.commands.data", "list, fetch and describe the public experimental datasets"),
+    "rate": ("neckjax.cli.commands.rate", "rate a model against an experiment's corridors (ISO/TS 18571)"),
+    "population": ("neckjax.cli.commands.population", "run or resume an occupant population study (TOML)"),
+    "sensitivity": ("neckjax.cli.commands.sensitivity", "criterion gradients, elasticities and Sobol' indices"),
+    "design": ("neckjax.cli.commands.design", "design a frustum absorber seat for the neck (NIC, Nij, Nkm)"),
 }
 
 

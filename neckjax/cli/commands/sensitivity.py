@@ -12,7 +12,7 @@ CONFIG (TOML, see ``studies/rear_sensitivity.toml``)::
     seed = 0
     batch_size = 32
     t_end = 0.3
-    [sobol.factors]        # name = [low, high], uniform; see neckjax.sensitivity.NECK_FACTORS
+    [sobol.factors]        # name = [low, high], uniform; see neckjax.studies.sensitivity.NECK_FACTORS
     head_mass = [3.5, 6.0]
 
 Writes ``DIR/elasticities.csv``, ``DIR/tornado.png``, ``DIR/sobol.csv``, ``DIR/sobol.png`` and
@@ -44,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def load(path: Path) -> dict:
-    from neckjax._config import read_toml
+    from neckjax.core.resources import read_toml
 
     cfg = read_toml(path, "sensitivity config")
     bad = sorted(set(cfg) - set(_KEYS))
@@ -55,7 +55,7 @@ def load(path: Path) -> dict:
         if extra:
             raise ValueError(f"{path}: unknown key(s) in [{sec}]: {extra}; expected {sorted(keys)}")
     if "sobol" in cfg:
-        from neckjax.sensitivity import NECK_FACTORS
+        from neckjax.studies.sensitivity import NECK_FACTORS
 
         f = cfg["sobol"].get("factors", {})
         if not f:
@@ -72,8 +72,8 @@ def run(args) -> int:
     import pandas as pd
 
     import neckjax as nj
-    from neckjax import sensitivity as sens
-    from neckjax._atomic import Outputs, check_out_dir
+    from neckjax.studies import sensitivity as sens
+    from neckjax.core.atomic import Outputs, check_out_dir
 
     check_out_dir(args.out)
     cfg = load(args.config)

@@ -402,7 +402,7 @@ def override(cfg: PopulationConfig | dict[str, Any], source: str | None = None,
 
 def load_config(path: str | Path) -> PopulationConfig:
     """Read and validate a population TOML file (see ``studies/rear_population.toml``)."""
-    from neckjax._config import read_toml
+    from neckjax.core.resources import read_toml
 
     return validate_config(read_toml(path, "population config"), source=str(path))
 
@@ -502,7 +502,7 @@ def member_params(nominal, members: dict[str, np.ndarray], cfg: PopulationConfig
 
 def member_pulses(members: dict[str, np.ndarray], cfg: PopulationConfig, idx=None):
     """Batched half-sine ``Pulse`` (peak π Δv / 2T, + forward for rear impacts) for ``idx``."""
-    from neckjax.pulse import Pulse, stack_pulses
+    from neckjax.simulation.pulse import Pulse, stack_pulses
 
     idx = np.arange(len(members["member"])) if idx is None else np.asarray(idx)
     t_end = validate_config(cfg).model.t_end
@@ -554,8 +554,8 @@ def _compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps,
     import jax
     import jax.numpy as jnp
 
-    from neckjax import injury
-    from neckjax.solve import simulate
+    from neckjax.metrics import injury
+    from neckjax.simulation.simulate import simulate
 
     extra = {} if solver is None else {"solver": solver}
 
@@ -633,7 +633,7 @@ def _write_parquet(path: Path, cols: dict[str, np.ndarray]) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from neckjax._atomic import atomic_path
+    from neckjax.core.atomic import atomic_path
 
     table = pa.table({k: np.asarray(v) for k, v in cols.items()})
     with atomic_path(path) as tmp:
@@ -672,7 +672,7 @@ def _check_chunk(path: Path, idx: np.ndarray, members) -> None:
 def prepare_run_dir(cfg: PopulationConfig, out_dir: str | Path) -> Path:
     """Create ``out_dir`` with ``config.json``, or check that an existing one is for ``cfg``."""
     from neckjax import __version__
-    from neckjax._atomic import write_json
+    from neckjax.core.atomic import write_json
 
     cfg = validate_config(cfg)
     out_dir = Path(out_dir)
@@ -693,7 +693,7 @@ def prepare_run_dir(cfg: PopulationConfig, out_dir: str | Path) -> Path:
     else:
         import jax
 
-        write_json(meta, {"format": "neckjax.population/1", "hash": digest, "config": cfg.to_dict(),
+        write_json(meta, {"format": "neckjax.studies.population/1", "hash": digest, "config": cfg.to_dict(),
                           "source": cfg.source, "neckjax": __version__,
                           "jax_enable_x64": bool(jax.config.jax_enable_x64)})  # fmt: skip
     return out_dir
@@ -896,7 +896,7 @@ def _worker_env(cpu: int | None) -> dict[str, str]:
     # the workers use the persistent compilation cache when this process does (the CLI switches
     # it on), so a second run, or the second worker, loads the compiled chunk instead of compiling
     try:
-        from neckjax import compile_cache
+        from neckjax.core import compile_cache
 
         env["NECKJAX_WORKER_COMPILE_CACHE"] = compile_cache._ENABLED[0] if compile_cache._ENABLED else ""
     except ImportError:  # a neckjax without the cache module
@@ -916,7 +916,7 @@ def _worker_main() -> None:
     if cpu and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {int(cpu)})  # before JAX starts its thread pools
     if os.environ.get("NECKJAX_WORKER_COMPILE_CACHE"):
-        from neckjax import compile_cache
+        from neckjax.core import compile_cache
 
         compile_cache.enable(os.environ["NECKJAX_WORKER_COMPILE_CACHE"])
     inp, out = sys.stdin.buffer, sys.stdout.buffer
@@ -943,7 +943,7 @@ class _Worker:
         import sys
 
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from neckjax.population import _worker_main; _worker_main()"],
+            [sys.executable, "-c", "from neckjax.studies.population import _worker_main; _worker_main()"],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=_worker_env(cpu),
         )  # fmt: skip
 
@@ -1118,7 +1118,7 @@ def load_results(out_dir: str | Path):
 
 def summarise(df) -> dict[str, Any]:
     """Counts per status and exceedance probabilities P(NIC > 15), P(Nij > 1), P(Nkm > 1)."""
-    from neckjax import injury
+    from neckjax.metrics import injury
 
     ok = df[df["status"] != "failed"]
     out = {"members": int(len(df)), **{f"n_{s}": int((df["status"] == s).sum()) for s in STATUS}}
@@ -1135,7 +1135,7 @@ def plot_distributions(df):
     curves P(criterion > x), for the members that did not fail."""
     import matplotlib.pyplot as plt
 
-    from neckjax import injury
+    from neckjax.metrics import injury
 
     ok = df[df["status"] != "failed"]
     crits = (("NIC", injury.NIC_THRESHOLD, "m²/s²"), ("Nij", injury.NIJ_THRESHOLD, "-"),

@@ -1,4 +1,4 @@
-"""Neck injury criteria computed from a :class:`~neckjax.solve.Response`: NIC, Nij, Nkm, IV-NIC.
+"""Neck injury criteria computed from a :class:`~neckjax.simulation.simulate.Response`: NIC, Nij, Nkm, IV-NIC.
 
 Pure ``jax.numpy`` functions of the response arrays, so every criterion can be jitted, vmapped over a
 batch of responses and differentiated with respect to the model parameters. Where a criterion takes a
@@ -65,7 +65,7 @@ def _intercept_table() -> dict[str, NijIntercepts]:
     """``data/nij_intercepts.csv`` (with citations; ``neckjax/_data`` in a wheel)."""
     import csv
 
-    from neckjax._config import shipped_dir
+    from neckjax.core.resources import shipped_dir
 
     d = shipped_dir("data")
     path = None if d is None else d / "nij_intercepts.csv"

@@ -17,10 +17,10 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from neckjax._eqx_errors import lenient_errors
+from neckjax.core.errors import lenient_errors
 from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
 from neckjax.model.params import NeckParams
-from neckjax.pulse import Pulse
+from neckjax.simulation.pulse import Pulse
 from neckjax.solvers.choice import DEFAULT_SOLVER, check_solver_name, make_controller, make_solver
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
@@ -151,7 +151,7 @@ def simulate(
     **Arguments:**
 
     - ``params``: :class:`~neckjax.model.params.NeckParams` (may be batched under ``jax.vmap``).
-    - ``pulse``: :class:`~neckjax.pulse.Pulse`, the measured T1 acceleration (and rotation).
+    - ``pulse``: :class:`~neckjax.simulation.pulse.Pulse`, the measured T1 acceleration (and rotation).
     - ``model``: ``"1dof"`` (rotation per joint, 8 coordinates) or ``"2dof"`` (+ axial, 16).
     - ``law``: ``"camacho"`` (true moment A(e^{Bψ}-1)) or ``"thesis"`` (k(φ)·φ as the thesis' appendix).
     - ``limits``: ``"smooth"`` (C² penalty, spec §4), ``"stop"`` (stiff linear stop), ``"none"``.

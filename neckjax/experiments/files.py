@@ -39,7 +39,7 @@ isomme     ISO/TS 13499 ``.mme`` test + channel files    ``channel`` (ISO code o
 ========== ============================================= =========================================
 
 Frames: inputs are T1 accelerations/rotation in lab axes (``frame = "lab"``). Targets compare with a
-:class:`~neckjax.solve.Response` field; ``head_x``/``head_z`` are relative to T1, so a displacement
+:class:`~neckjax.simulation.simulate.Response` field; ``head_x``/``head_z`` are relative to T1, so a displacement
 source declares ``frame = "T1"`` or ``frame = "sled"`` **with** a ``subtract`` source (the T1
 displacement relative to the sled, same subjects); ``head_rot_t1`` likewise takes ``frame = "T1"``
 or ``"lab"`` with the T1 rotation subtracted. **Guards** (:func:`check_plausible`) reject a
@@ -49,7 +49,7 @@ displacement larger than twice the head's reach from T1 (a sled-relative one mis
 Pulse preparation (:func:`prepare_pulse`): samples outside ``[drop_before, drop_after]`` are
 dropped, every input is interpolated onto the ``ax`` time base, then onto a uniform grid of step
 ``dt`` from 0 to ``min(last sample, t_end)``, SAE J211 CFC filtered
-(:func:`neckjax.signal.cfc_filter`)
+(:func:`neckjax.experiments.signal.cfc_filter`)
 and, with ``zero_offset = "first"``, shifted so that the filtered input is exactly 0 at t = 0.
 
 Model: PEtab (Schmiester et al. 2021, PLoS Comput Biol 17:e1008646) separates the model from
@@ -69,7 +69,7 @@ import numpy as np
 from neckjax.io import _units
 
 if TYPE_CHECKING:
-    from neckjax.corridor import Corridor
+    from neckjax.experiments.corridor import Corridor
 
 __all__ = ["Channel", "Experiment", "ExperimentFileError", "Source", "check_plausible",
            "load_experiment_file", "prepare_pulse"]
@@ -94,14 +94,14 @@ _SOURCE_KEYS = {"file", "format", "time_unit", "unit", "sign", "frame", "column"
 FORMATS = ("csv", "lsdyna", "arcgen", "arcgen-avg", "safer", "isomme")
 
 
-# ---- the experiment types (re-exported by neckjax.experiments) -------------------------------
+# ---- the experiment types (re-exported by neckjax.experiments.catalog) -------------------------------
 @dataclasses.dataclass(frozen=True)
 class Channel:
     """One target channel: a Response field (and column), its corridor and subject curves (SI)."""
 
     name: str
     label: str
-    response: str  #: :class:`~neckjax.solve.Response` attribute
+    response: str  #: :class:`~neckjax.simulation.simulate.Response` attribute
     index: int | None  #: column of a 2-D field (e.g. ``phi``), else None
     corridor: Corridor
     subjects: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
@@ -125,7 +125,7 @@ class Experiment:
     title: str
     dataset: str
     plane: str  #: "sagittal" or "frontal" (parameter set / model plane)
-    pulse: object  #: neckjax.pulse.Pulse
+    pulse: object  #: neckjax.simulation.pulse.Pulse
     window: tuple[float, float]  #: [s]
     channels: dict[str, Channel]
     reference: str
@@ -431,9 +431,9 @@ def _check_relative(t, y, what: str, channel) -> None:
 def prepare_pulse(t, ax, az=None, theta=None, *, name, source, dt=1e-4, cfc=60,
                   zero_offset="first", t_end=None):
     """Resample onto a ``dt`` grid from 0 [s] up to ``min(t[-1], t_end)``, CFC filter, shift to 0
-    at t = 0 (``zero_offset="first"``), and build a :class:`~neckjax.pulse.Pulse`."""
-    from neckjax.pulse import Pulse
-    from neckjax.signal import cfc_filter
+    at t = 0 (``zero_offset="first"``), and build a :class:`~neckjax.simulation.pulse.Pulse`."""
+    from neckjax.simulation.pulse import Pulse
+    from neckjax.experiments.signal import cfc_filter
 
     t = np.asarray(t, float)
     t_stop = t[-1] if t_end is None else min(t[-1], t_end)
@@ -524,7 +524,7 @@ def _grid(spec, src, where, base):
 
 
 def _channel(c, i, src, base):
-    from neckjax.corridor import Corridor
+    from neckjax.experiments.corridor import Corridor
 
     where = f"channels[{i}]"
     if not isinstance(c, dict):
@@ -649,12 +649,12 @@ _EXP_KEYS = {"name", "title", "plane", "dataset", "reference", "notes", "window"
 
 
 def load_experiment_file(path: str | Path):
-    """Read an experiment TOML file into an :class:`~neckjax.experiments.Experiment`."""
-    from neckjax._config import read_toml
+    """Read an experiment TOML file into an :class:`~neckjax.experiments.catalog.Experiment`."""
+    from neckjax.core.resources import read_toml
 
     path = Path(path)
     raw = read_toml(path, "experiment file")
-    from neckjax._config import resolve_shipped
+    from neckjax.core.resources import resolve_shipped
 
     path = resolve_shipped(path)
     src, base = str(path), path.parent

@@ -2,16 +2,16 @@
 
 An :class:`Experiment` holds
 
-* ``pulse``: a :class:`~neckjax.pulse.Pulse` in SI and the model frame (x forward, z up, rotation
+* ``pulse``: a :class:`~neckjax.simulation.pulse.Pulse` in SI and the model frame (x forward, z up, rotation
   + extension): T1 x/z acceleration resampled to 10 kHz and SAE J211 CFC 60 filtered
-  (:func:`neckjax.signal.cfc_filter`), and the T1 rotation where it was measured (NBDL; also
+  (:func:`neckjax.experiments.signal.cfc_filter`), and the T1 rotation where it was measured (NBDL; also
   CFC 60 filtered, because the simulator differentiates it twice through a spline);
-* ``channels``: target :class:`Channel` s, each naming the :class:`~neckjax.solve.Response` field
-  it is compared with, a :class:`~neckjax.corridor.Corridor` (mean ± SD, digitised polygon or
+* ``channels``: target :class:`Channel` s, each naming the :class:`~neckjax.simulation.simulate.Response` field
+  it is compared with, a :class:`~neckjax.experiments.corridor.Corridor` (mean ± SD, digitised polygon or
   subject envelope) and the per-subject curves where available;
 * ``window``: the time interval [s] in which the data are trusted and rated.
 
-Every experiment is defined by an experiment file (TOML, :mod:`neckjax.experiment_file`); the
+Every experiment is defined by an experiment file (TOML, :mod:`neckjax.experiments.files`); the
 four named ones (:func:`load`, :data:`NAMES`) are the files ``experiments/*.toml`` shipped with
 the package (``neckjax/_experiments`` in a wheel):
 
@@ -42,7 +42,7 @@ import math
 
 import numpy as np
 
-from neckjax.experiment_file import Channel, Experiment  # the types live with their reader
+from neckjax.experiments.files import Channel, Experiment  # the types live with their reader
 
 __all__ = ["Channel", "Experiment", "NAMES", "load", "rate", "simulate_experiment",
            "nbdl15g_subject_pulses", "builtin_file"]
@@ -58,8 +58,8 @@ PULSE_CFC = 60
 # ---- loading ------------------------------------------------------------------------------------
 def _filtered_pulse(t, ax, az=None, theta=None, *, name, source, t_max=None):
     """Resample onto a 10 kHz grid from 0 [s], CFC 60 filter, zero at t = 0, build a Pulse
-    (:func:`neckjax.experiment_file.prepare_pulse` with the built-in experiments' settings)."""
-    from neckjax.experiment_file import prepare_pulse
+    (:func:`neckjax.experiments.files.prepare_pulse` with the built-in experiments' settings)."""
+    from neckjax.experiments.files import prepare_pulse
 
     return prepare_pulse(t, ax, az, theta, name=name, source=source, dt=PULSE_DT, cfc=PULSE_CFC,
                          zero_offset="first", t_end=t_max)
@@ -92,7 +92,7 @@ def nbdl15g_subject_pulses() -> dict[str, object]:
 
 def builtin_file(name: str):
     """Path of the shipped experiment file of a built-in experiment (``experiments/NAME.toml``)."""
-    from neckjax._config import shipped_dir
+    from neckjax.core.resources import shipped_dir
 
     if name not in NAMES:
         raise ValueError(f"unknown experiment {name!r}; known: {', '.join(NAMES)}")
@@ -106,12 +106,12 @@ def builtin_file(name: str):
 def load(name: str) -> Experiment:
     """A built-in experiment by name (:data:`NAMES`), or an experiment file (``.toml`` path).
 
-    Both are read by :func:`neckjax.experiment_file.load_experiment_file`; the data come through
+    Both are read by :func:`neckjax.experiments.files.load_experiment_file`; the data come through
     :mod:`neckjax.io.datasets` (``"dataset:..."`` files) or from paths beside the file.
     """
     from pathlib import Path
 
-    from neckjax.experiment_file import load_experiment_file
+    from neckjax.experiments.files import load_experiment_file
 
     name = str(name)
     if name in NAMES:
@@ -149,7 +149,7 @@ def rate(exp: Experiment, response, channels=None) -> dict:
     reference (corridor centre) curve's largest absolute value, as the SAFER validation notebooks
     do.
     """
-    from neckjax.rating import iso18571
+    from neckjax.metrics.rating import iso18571
 
     out = {}
     for name in channels or exp.channels:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from neckjax.cli import positive_int
+    from neckjax.cli.main import positive_int
 
     p.add_argument("config", nargs="?", default=None, metavar="CONFIG",
                    help="fit file (fits/*.toml) or the name of a shipped fit: nbdl15g_frontal "
@@ -38,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from neckjax._atomic import check_out_dir
+    from neckjax.core.atomic import check_out_dir
     from neckjax.fit.config import load_config
     from neckjax.fit.run import run_fit
 

@@ -88,7 +88,7 @@ def sample_period(t, *, rtol: float = 1e-6, name: str = "t") -> float:
         i = int(np.argmax(np.abs(d - dt)))
         raise ValueError(
             f"{name} is not uniformly sampled: step {d[i]:.6g} at index {i} vs median {dt:.6g}; "
-            "resample first (e.g. neckjax.signal.resample_uniform)"
+            "resample first (e.g. neckjax.experiments.signal.resample_uniform)"
         )
     return dt
 

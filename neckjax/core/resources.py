@@ -23,7 +23,7 @@ def shipped_dir(kind: str) -> Path | None:
     ``neckjax/_<kind>`` in an installed wheel, else ``<repository>/<kind>``; None if neither."""
     if kind not in SHIPPED:
         raise ValueError(f"unknown shipped folder {kind!r}; known: {', '.join(SHIPPED)}")
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # the neckjax package folder (this file is core/)
     for d in (here / SHIPPED[kind], here.parent / kind):
         if d.is_dir():
             return d

@@ -1,4 +1,4 @@
-"""Matplotlib figures of a :class:`~neckjax.solve.Response` (head trajectory, angles, stick figure).
+"""Matplotlib figures of a :class:`~neckjax.simulation.simulate.Response` (head trajectory, angles, stick figure).
 
 Plots use mm, ms and degrees for readability; the data stay in SI.
 """

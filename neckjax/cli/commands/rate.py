@@ -18,8 +18,8 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from neckjax.cli import positive_int
-    from neckjax.experiments import NAMES
+    from neckjax.cli.main import positive_int
+    from neckjax.experiments.catalog import NAMES
     from neckjax.model.dynamics import MODELS
     from neckjax.model.stiffness import LAWS, LIMITS
 
@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", type=Path, metavar="FILE.json",
                    help="parameter set written by neckjax (default: the thesis set of the "
                         "experiment's plane); its run settings are used unless a flag overrides")  # fmt: skip
-    # unset -> the run settings of --params, else neckjax._run.OPTIONS (1dof, camacho, smooth)
+    # unset -> the run settings of --params, else neckjax.simulation.records.OPTIONS (1dof, camacho, smooth)
     p.add_argument("--model", choices=MODELS, default=None,
                    help="1dof: one rotation per joint; 2dof: + axial stretch (default 1dof)")
     p.add_argument("--law", choices=LAWS, default=None,
@@ -49,8 +49,8 @@ def run(args) -> int:
     import numpy as np
 
     import neckjax
-    from neckjax import _atomic
-    from neckjax import experiments as E
+    from neckjax.core import atomic as _atomic
+    from neckjax.experiments import catalog as E
     from neckjax.model.params import load_params
 
     _atomic.check_out_dir(args.out)
@@ -59,7 +59,7 @@ def run(args) -> int:
     if args.params and getattr(params, "plane", exp.plane) != exp.plane:
         raise ValueError(f"{args.params}: parameter set is for the {params.plane} plane; "
                          f"{exp.name} needs {exp.plane}")
-    from neckjax import _run
+    from neckjax.simulation import records as _run
 
     o = _run.apply(args, args.params, command="rate")  # flags > params.json run block > defaults
     t0 = time.perf_counter()
@@ -101,7 +101,7 @@ def run(args) -> int:
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        from neckjax.corridor import plot_vs_corridor
+        from neckjax.experiments.corridor import plot_vs_corridor
 
         label = f"{args.model}/{args.law}"
         for name, ch in exp.channels.items():

@@ -1,4 +1,4 @@
-"""Peak values of a :class:`~neckjax.solve.Response` as the thesis reports them.
+"""Peak values of a :class:`~neckjax.simulation.simulate.Response` as the thesis reports them.
 
 The thesis tables give peak head displacements and rotation over the **primary excursion**: from
 t = 0 to the first sign change of the head rotation after it has exceeded 2° (spec ``mbd.md`` §5);

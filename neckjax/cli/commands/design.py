@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 
-from neckjax.commands.frustum import _csv as _rows_csv  # noqa: E402  (one CSV-of-rows writer)
+from neckjax.cli.commands.frustum import _csv as _rows_csv  # noqa: E402  (one CSV-of-rows writer)
 
 
 def _csv(columns: dict) -> str:
@@ -50,8 +50,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     import neckjax
-    from neckjax import injury
-    from neckjax._atomic import savefig, write_json, write_text
+    from neckjax.metrics import injury
+    from neckjax.core.atomic import savefig, write_json, write_text
     from neckjax.design.chain import CRITERIA, evaluate, evaluate_rigid
     from neckjax.design.config import DEFAULT_CONFIG, load_config
     from neckjax.design.optimize import DESIGN_VARIABLES, DesignProblem, optimise
@@ -182,7 +182,7 @@ def _plots(out, cfg, rigid, start, best, res, savefig):
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from neckjax import injury
+    from neckjax.metrics import injury
 
     t = np.asarray(cfg.vehicle.t)
     keep = t <= float(cfg.vehicle.t_last) + 1e-12

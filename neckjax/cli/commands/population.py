@@ -46,8 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from neckjax import population as pop
-    from neckjax._atomic import write_json
+    from neckjax.studies import population as pop
+    from neckjax.core.atomic import write_json
 
     cfg = pop.load_config(args.config)
     if args.n is not None:
@@ -72,14 +72,14 @@ def run(args) -> int:
     if not state["complete"]:
         return 0
     df = pop.load_results(args.out)
-    from neckjax._atomic import atomic_path
+    from neckjax.core.atomic import atomic_path
 
     with atomic_path(args.out / "results.parquet") as tmp:
         df.to_parquet(tmp, index=False)
     summary = pop.summarise(df)
     write_json(args.out / "summary.json", summary)
     if not args.no_plots:
-        from neckjax._atomic import savefig
+        from neckjax.core.atomic import savefig
 
         savefig(pop.plot_distributions(df), args.out / "distributions.png", dpi=110)
     for k, v in summary.items():

@@ -20,7 +20,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from neckjax.cli import nonnegative_float
+    from neckjax.cli.main import nonnegative_float
 
     parser.add_argument("--design", type=Path, metavar="FILE.toml",
                         help="TOML design file (default: the Table 7.1 sample)")
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     import neckjax
-    from neckjax._atomic import Outputs, check_out_dir
+    from neckjax.core.atomic import Outputs, check_out_dir
     from neckjax.frustum import CrushOptions, table_7_1
     from neckjax.frustum import report
     from neckjax.frustum.crush import crush_history, history_curve

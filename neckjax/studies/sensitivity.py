@@ -44,8 +44,8 @@ def criterion_gradients(params, pulse, *, names=MAIN_CRITERIA, temperature: floa
     """
     import jax
 
-    from neckjax import injury
-    from neckjax.solve import simulate
+    from neckjax.metrics import injury
+    from neckjax.simulation.simulate import simulate
 
     names = tuple(names)
 
@@ -194,7 +194,7 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
 
     The function is one jitted ``vmap``, compiled once per number of rows: call it with the same
     number of rows (pad) to reuse the compiled program."""
-    from neckjax import population as pop
+    from neckjax.studies import population as pop
     from neckjax.model.params import sagittal, with_head_mass
 
     names = list(names)
@@ -212,7 +212,7 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
         import jax
         import jax.numpy as jnp
 
-        from neckjax.pulse import Pulse, stack_pulses
+        from neckjax.simulation.pulse import Pulse, stack_pulses
 
         X = np.asarray(X, float)
         col = lambda k: X[:, names.index(k)] if k in names else np.full(X.shape[0], base[k])  # noqa: E731

@@ -1,0 +1,1 @@
+"""The ``neckjax`` command line: :mod:`.main` parses and dispatches to :mod:`.commands`."""

@@ -1,0 +1,1 @@
+"""Figures: matplotlib plots of responses and studies (no solving here)."""

@@ -1,0 +1,2 @@
+"""Studies over many simulations: population Monte Carlo (:mod:`.population`) and gradient
+sensitivity (:mod:`.sensitivity`)."""
