@@ -9,6 +9,7 @@ import jax as _jax
 _jax.config.update("jax_enable_x64", True)
 
 from neckjax.core import compile_cache as _compile_cache
+from neckjax.core import deprecation as _deprecation
 
 # before anything is compiled: JAX fixes its persistent cache at the first compilation
 _compile_cache.enable()
@@ -33,3 +34,7 @@ from neckjax.simulation.pulse import builtin as builtin
 from neckjax.io import read_pulse as read_pulse
 from neckjax.simulation.simulate import Response as Response
 from neckjax.simulation.simulate import simulate as simulate
+
+# old module paths (neckjax.rating, neckjax.pulse, ...) still import, with a DeprecationWarning
+_deprecation.install()
+__getattr__ = _deprecation.package_getattr("neckjax")
