@@ -1,5 +1,6 @@
-"""params.json carries the run settings (model, plane, law, limits, solver, tolerances) and
-`--params` applies them unless a flag overrides (neckjax.simulation.records)."""
+"""params.json carries the run configuration (RunConfig: model, law, limits, gravity, muscles,
+solver, tolerances, first step, step budget; plus the plane) and `--params` applies it unless a
+flag overrides (neckjax.simulation.records, neckjax.simulation.config)."""
 
 import argparse
 import json
@@ -8,19 +9,18 @@ import numpy as np
 
 import neckjax as nj
 from neckjax.simulation import records as _run
+from neckjax.simulation.config import FIELDS, RunConfig
 
 
 def _args(**kw):
-    base = dict(model=None, law=None, limits=None, gravity=None, rtol=None, atol=None,
-                max_steps=None, solver=None)
-    return argparse.Namespace(**(base | kw))
+    return argparse.Namespace(**({f"run_{k}": None for k in FIELDS} | {f"run_{k}": v for k, v in kw.items()}))
 
 
 def _params_file(tmp_path, **run):
     p = tmp_path / "params.json"
-    block = _run.block(command="fit", source="x.toml", plane="sagittal", model="1dof",
-                       law="thesis", limits="stop", gravity=False, rtol=1e-5, atol=1e-7,
-                       max_steps=8192, solver="kvaerno5") | run
+    cfg = RunConfig(law="thesis", limits="stop", rtol=1e-5, atol=1e-7, max_steps=8192,
+                    solver="kvaerno5")
+    block = _run.block(command="fit", source="x.toml", plane="sagittal", config=cfg) | run
     nj.save_params(nj.sagittal(), p, run=block)
     return p
 
@@ -40,14 +40,15 @@ def test_flags_override_the_file_and_say_so(tmp_path, capsys):
     args = _args(law="camacho")
     o = _run.apply(args, p, command="simulate")
     err = capsys.readouterr().err
-    assert o["law"] == args.law == "camacho"  # the flag wins ...
-    assert "--law camacho (params: thesis) overrides" in err and str(p) in err  # ... and says so
-    assert (o["limits"], o["rtol"], o["atol"], o["max_steps"]) == ("stop", 1e-5, 1e-7, 8192)
+    assert o.law == "camacho"  # the flag wins ...
+    assert f"--law camacho overrides {p} (law = 'thesis')" in err  # ... and says so
+    assert (o.limits, o.rtol, o.atol, o.max_steps) == ("stop", 1e-5, 1e-7, 8192)
     assert "using the run settings of" in err and "rtol=1e-05" in err
-    assert o["solver"] == "kvaerno5"  # from the file
-    o = _run.apply(_args(), None, command="simulate")  # no file: the CLI defaults
-    assert (o["model"], o["law"], o["rtol"], o["gravity"], o["solver"]) == (
-        "1dof", "camacho", 1e-6, False, "rodas5p")
+    assert o.solver == "kvaerno5"  # from the file
+    assert "note:" not in err  # a block with every field: nothing assumed
+    o = _run.apply(_args(), None, command="simulate")  # no file: the defaults
+    assert o == RunConfig() and (o.model, o.law, o.rtol, o.gravity, o.solver, o.muscles) == (
+        "1dof", "camacho", 1e-6, False, "rodas5p", "none")
     assert capsys.readouterr().err == ""
 
 
@@ -62,7 +63,7 @@ def test_simulate_params_uses_the_run_settings(tmp_path, capsys):
                  "--n-save", "51", "--out", str(out), "--no-plots"]) == 0
     assert "using the run settings" in capsys.readouterr().err
     s = json.loads((out / "summary.json").read_text())
-    assert s["run"]["law"] == s["options"]["law"] == "thesis"
+    assert s["run"]["law"] == s["options"]["law"] == "thesis" and s["run"]["muscles"] == "none"
     assert (s["run"]["rtol"], s["run"]["limits"], s["run"]["max_steps"]) == (1e-5, "stop", 8192)
     assert s["run"]["solver"] == s["options"]["solver"] == "kvaerno5"  # not the default rodas5p
     data = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)

@@ -127,7 +127,8 @@ def simulate_experiment(exp: Experiment, params=None, *, dt_save: float = 5e-4, 
     """Simulate the experiment's input with :func:`neckjax.simulate` over its window.
 
     ``params`` defaults to the thesis default parameters of the experiment's plane; ``options`` go
-    to ``simulate`` (``model``, ``law``, ``limits``, ...).
+    to ``simulate`` (``config=RunConfig(...)``, or ``model``, ``law``, ``limits``, ...; unset
+    options take the :class:`~neckjax.simulation.config.RunConfig` defaults).
     """
     import neckjax
 
@@ -136,8 +137,7 @@ def simulate_experiment(exp: Experiment, params=None, *, dt_save: float = 5e-4, 
     t0, t1 = exp.window
     ts = np.arange(int(round((t1 - t0) / dt_save)) + 1) * dt_save + t0
     ts = ts[ts <= t1 + 1e-12]
-    return neckjax.simulate(params, exp.pulse, t_end=float(ts[-1]), ts=ts,
-                            max_steps=options.pop("max_steps", 16384), **options)
+    return neckjax.simulate(params, exp.pulse, t_end=float(ts[-1]), ts=ts, **options)
 
 
 def rate(exp: Experiment, response, channels=None) -> dict:

@@ -1,88 +1,47 @@
-"""The run settings a parameter set belongs to: written into ``params.json``/``summary.json``, and
-applied again by ``neckjax simulate --params`` / ``neckjax rate --params``.
+"""The run record stored with every result: the ``"run"`` block of ``params.json`` and
+``summary.json``, written by every command and applied again by ``--params``.
 
-A parameter set alone does not reproduce a curve: the model (1-DOF/2-DOF), moment-angle law, limit
-model, gravity, ODE solver and tolerances matter as much (a fit run at rtol 1e-5 and re-simulated at
-the CLI default 1e-6 moves the curves). ``params.json`` therefore carries a ``"run"`` block::
+The block is the whole :class:`~neckjax.simulation.config.RunConfig` plus where it came from::
 
-    "run": {"command": "fit", "source": "fits/nbdl15g_frontal.toml", "plane": "sagittal",
+    "run": {"command": "fit", "source": "fits/nbdl15g_frontal_active.toml", "plane": "sagittal",
             "model": "1dof", "law": "camacho", "limits": "smooth", "gravity": false,
-            "solver": "rodas5p", "rtol": 1e-05, "atol": 1e-07, "max_steps": 16384}
+            "muscles": "reflex", "solver": "rodas5p", "rtol": 1e-05, "atol": 1e-07,
+            "dt0": 1e-05, "max_steps": 16384}
 
-:func:`apply` fills every option the user did not give on the command line from that block and
-says on stderr which flags override it. ``NeckParams.from_dict`` ignores the block.
+``plane`` is the parameter set's (``NeckParams.plane``), recorded so that a reader can tell
+which set the block belongs to; ``NeckParams.from_dict`` ignores the block. :func:`apply` resolves
+a command's configuration: a flag wins, else the block of ``--params``, else the defaults, and
+stderr says which settings came from the file, which flags override it and which fields an older
+file lacks (:func:`neckjax.simulation.config.resolve`).
 """
 
 from __future__ import annotations
 
-import json
-import sys
 from pathlib import Path
 from typing import Any
 
-#: options a run block records, with the CLI defaults used when neither a flag nor a block says
-def _default_solver() -> str:
-    from neckjax.solvers.choice import DEFAULT_SOLVER
+from neckjax.simulation.config import RunConfig, read_record, resolve
 
-    return DEFAULT_SOLVER
+__all__ = ["block", "read", "apply"]
 
 
-DEFAULT_SOLVER = _default_solver()
-OPTIONS: dict[str, Any] = {"model": "1dof", "law": "camacho", "limits": "smooth",
-                           "gravity": False, "rtol": 1e-6, "atol": 1e-8, "max_steps": 16384,
-                           "solver": DEFAULT_SOLVER}
-
-
-def solver_name(solver) -> str:
-    """A name for the solver option: ``None`` -> the default (``solvers.choice.DEFAULT_SOLVER``),
-    a name as given, a diffrax solver instance -> its class name."""
-    if solver is None:
-        return DEFAULT_SOLVER
-    return solver if isinstance(solver, str) else type(solver).__name__
-
-
-def block(*, command: str, source: str | None, plane: str, model: str, law: str, limits: str,
-          gravity: bool, rtol: float, atol: float, max_steps: int, solver=None,
+def block(*, command: str, source: str | None, plane: str, config: RunConfig,
           **extra) -> dict[str, Any]:
-    """The ``"run"`` block of a parameter set (JSON-ready)."""
-    return {"command": command, "source": source, "plane": plane, "model": model, "law": law,
-            "limits": limits, "gravity": bool(gravity), "solver": solver_name(solver),
-            "rtol": float(rtol), "atol": float(atol), "max_steps": int(max_steps), **extra}
+    """The ``"run"`` block of a result (JSON-ready): ``command``, ``source`` (the file the
+    configuration came from, or None), ``plane``, every :class:`RunConfig` field, then ``extra``."""
+    if not isinstance(config, RunConfig):
+        raise TypeError(f"config must be a RunConfig, got {type(config).__name__}")
+    return {"command": command, "source": source, "plane": plane, **config.to_record(), **extra}
 
 
 def read(path: str | Path) -> dict[str, Any]:
     """The run block of a ``params.json`` (or of a ``summary.json`` that embeds one); {} if none."""
-    try:
-        d = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
-        return {}
-    run = d.get("run") if isinstance(d, dict) else None
-    return run if isinstance(run, dict) else {}
+    return read_record(path)
 
 
-def apply(args, params_path: str | Path | None, *, command: str) -> dict[str, Any]:
-    """Resolve the run options of ``args`` (argparse; unset flags are None): an explicit flag wins,
-    else the run block of ``params_path``, else :data:`OPTIONS`. Writes one stderr line per flag
-    that overrides the file and one saying the file's settings are used. The resolved options are
-    set on ``args`` and returned."""
-    run = read(params_path) if params_path is not None else {}
-    out, overrides, used = {}, [], []
-    for k, default in OPTIONS.items():
-        flag = getattr(args, k, None)
-        if flag is not None:
-            out[k] = flag
-            if k in run and run[k] != flag and not (k == "solver" and solver_name(flag) == run[k]):
-                overrides.append(f"--{k.replace('_', '-')} {flag} (params: {run[k]})")
-        elif k in run:
-            out[k] = run[k]
-            used.append(f"{k}={run[k]}")
-        else:
-            out[k] = default
-    if used:
-        print(f"neckjax {command}: using the run settings of {params_path}: {', '.join(used)}",
-              file=sys.stderr)
-    for o in overrides:
-        print(f"neckjax {command}: {o} overrides {params_path}", file=sys.stderr)
-    for k, v in out.items():  # the command reads the resolved options from args
-        setattr(args, k, v)
-    return out
+def apply(args, params_path: str | Path | None, *, command: str, base: RunConfig | None = None,
+          rename: dict[str, str] | None = None) -> RunConfig:
+    """The :class:`RunConfig` of a command's ``args`` (flags from
+    :func:`neckjax.simulation.config.add_arguments`): flag > run block of ``params_path`` >
+    ``base`` (default ``RunConfig()``), reported on stderr."""
+    return resolve(args, params_path, command=command, base=base, rename=rename)

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from neckjax.core.errors import lenient_errors
 from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
 from neckjax.model.params import NeckParams
+from neckjax.simulation.config import RunConfig
 from neckjax.simulation.pulse import Pulse
 from neckjax.solvers.choice import DEFAULT_SOLVER, check_solver_name, make_controller, make_solver
 
@@ -128,39 +129,44 @@ def simulate(
     params: NeckParams,
     pulse: Pulse,
     *,
-    model: str = "1dof",
-    law: str = "camacho",
-    limits: str = "smooth",
-    gravity: bool = False,
+    config: RunConfig | None = None,
+    model: str | None = None,
+    law: str | None = None,
+    limits: str | None = None,
+    gravity: bool | None = None,
     t_end: float | None = None,
     t0: float = 0.0,
     ts=None,
     n_save: int = 301,
-    rtol: float = 1e-6,
-    atol: float = 1e-8,
-    dt0: float = 1e-5,
-    solver=DEFAULT_SOLVER,
+    rtol: float | None = None,
+    atol: float | None = None,
+    dt0: float | None = None,
+    solver=None,
     stepsize_controller=None,
     adjoint=None,
-    max_steps: int = 16384,
+    max_steps: int | None = None,
     throw: bool = True,
-    muscles: str = "none",
+    muscles: str | None = None,
 ) -> Response:
     """Simulate the head-neck response to a T1 pulse.
 
     **Arguments:**
 
+    - ``config``: a :class:`~neckjax.simulation.config.RunConfig`, the run options below in one
+      object (default ``RunConfig()``: 1dof, camacho, smooth, no gravity, no muscles, rodas5p,
+      rtol 1e-6, atol 1e-8, dt0 1e-5 s, 16384 steps). A run keyword that is given (not None)
+      overrides the config's field.
     - ``params``: :class:`~neckjax.model.params.NeckParams` (may be batched under ``jax.vmap``).
     - ``pulse``: :class:`~neckjax.simulation.pulse.Pulse`, the measured T1 acceleration (and rotation).
     - ``model``: ``"1dof"`` (rotation per joint, 8 coordinates) or ``"2dof"`` (+ axial, 16).
     - ``law``: ``"camacho"`` (true moment A(e^{Bψ}-1)) or ``"thesis"`` (k(φ)·φ as the thesis' appendix).
-    - ``limits``: ``"smooth"`` (C² penalty, spec §4), ``"stop"`` (stiff linear stop), ``"none"``.
+    - ``limits``: ``"smooth"`` (C² penalty, docs/model.md §4), ``"stop"`` (stiff linear stop), ``"none"``.
     - ``gravity``: add g = 9.80665 m/s² (the thesis has none; the rest posture is then not static).
     - ``t_end`` [s]: end time (default: last pulse sample); ``ts``: save times [s] (default
       ``n_save`` equally spaced from ``t0`` to ``t_end``).
     - ``rtol``, ``atol``, ``dt0``; ``solver``: a name from :data:`neckjax.solvers.choice.SOLVERS`
       (default ``"rodas5p"``: Rosenbrock Rodas5P, see :mod:`neckjax.solvers`; ``"kvaerno5"``: diffrax's
-      ESDIRK, tuned) or a diffrax solver instance (``None`` = the default); ``stepsize_controller``
+      ESDIRK, tuned) or a diffrax solver instance (``None`` = the config's); ``stepsize_controller``
       (default PID tuned for the named solver, with the pulse kinks as ``jump_ts``); ``adjoint`` (default
       ``RecursiveCheckpointAdjoint``; pass ``diffrax.ForwardMode()`` for forward-mode Jacobians),
       ``max_steps`` (16384 covers 400 ms with smooth stops at rtol 1e-6; reverse-mode cost grows
@@ -186,8 +192,25 @@ def simulate(
     else:
         ts = jnp.asarray(ts, dtype=float)
         t1 = ts[-1]
-    if solver is None:
-        solver = DEFAULT_SOLVER
+    given = dict(model=model, law=law, limits=limits, gravity=gravity, muscles=muscles,
+                 rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps,
+                 solver=solver if isinstance(solver, str) else None)
+    given = {k: v for k, v in given.items() if v is not None}
+    if "gravity" in given and not isinstance(given["gravity"], bool):
+        given["gravity"] = bool(given["gravity"])  # NumPy/JAX booleans
+    if "max_steps" in given and hasattr(given["max_steps"], "__index__"):
+        given["max_steps"] = int(given["max_steps"])
+    for k in ("rtol", "atol", "dt0"):  # arrays (traced tolerances) pass through unchecked
+        if k in given and not isinstance(given[k], (int, float)):
+            del given[k]
+    cfg = (RunConfig() if config is None else config).replace(**given)
+    model, law, limits, gravity, muscles = cfg.model, cfg.law, cfg.limits, cfg.gravity, cfg.muscles
+    max_steps = cfg.max_steps
+    rtol = cfg.rtol if "rtol" in given or rtol is None else rtol
+    atol = cfg.atol if "atol" in given or atol is None else atol
+    dt0 = cfg.dt0 if "dt0" in given or dt0 is None else dt0
+    if solver is None or isinstance(solver, str):
+        solver = cfg.solver
     if isinstance(solver, str):
         solver_name = check_solver_name(solver)
         solver = make_solver(solver_name, n_coords(model))

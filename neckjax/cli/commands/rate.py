@@ -18,31 +18,20 @@ from pathlib import Path
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from neckjax.cli.main import positive_int
     from neckjax.experiments.catalog import NAMES
-    from neckjax.model.dynamics import MODELS
-    from neckjax.model.stiffness import LAWS, LIMITS
+    from neckjax.simulation import config
 
     p.add_argument("--experiment", required=True, metavar="NAME|FILE.toml",
                    help=f"a built-in experiment ({', '.join(NAMES)}) or an experiment file (required)")
     p.add_argument("--params", type=Path, metavar="FILE.json",
                    help="parameter set written by neckjax (default: the thesis set of the "
-                        "experiment's plane); its run settings are used unless a flag overrides")  # fmt: skip
-    # unset -> the run settings of --params, else neckjax.simulation.records.OPTIONS (1dof, camacho, smooth)
-    p.add_argument("--model", choices=MODELS, default=None,
-                   help="1dof: one rotation per joint; 2dof: + axial stretch (default 1dof)")
-    p.add_argument("--law", choices=LAWS, default=None,
-                   help="joint moment law: camacho A(e^{Bψ}-1) or thesis k(φ)·φ (default camacho)")
-    p.add_argument("--limits", choices=LIMITS, default=None,
-                   help="joint range-of-motion limits: smooth, stop or none (default smooth)")
-    p.add_argument("--gravity", action="store_true", default=None,
-                   help="add gravity, 9.80665 m/s² (default off)")
-    p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
-                   help="most solver steps before giving up (default 16384)")
+                        "experiment's plane); its run configuration (model, law, limits, gravity, "
+                        "muscles, solver, tolerances) is used unless a flag below overrides it")  # fmt: skip
     p.add_argument("--out", type=Path, default=Path("out/rate"), metavar="DIR",
                    help="output folder, created if needed; files of an earlier rate run there that "
                         "this run does not write are removed (default out/rate)")  # fmt: skip
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots (default: write them)")
+    config.add_arguments(p)  # --model ... --max-steps: unset -> the --params run block, else defaults
 
 
 def run(args) -> int:
@@ -59,16 +48,14 @@ def run(args) -> int:
     if args.params and getattr(params, "plane", exp.plane) != exp.plane:
         raise ValueError(f"{args.params}: parameter set is for the {params.plane} plane; "
                          f"{exp.name} needs {exp.plane}")
-    from neckjax.simulation import records as _run
+    from neckjax.simulation import records
 
-    o = _run.apply(args, args.params, command="rate")  # flags > params.json run block > defaults
+    cfg = records.apply(args, args.params, command="rate")  # flags > params.json > defaults
     t0 = time.perf_counter()
-    resp = E.simulate_experiment(exp, params, model=args.model, law=args.law, limits=args.limits,
-                                 gravity=args.gravity, max_steps=args.max_steps, throw=False,
-                                 rtol=o["rtol"], atol=o["atol"], solver=o["solver"])
+    resp = E.simulate_experiment(exp, params, config=cfg, throw=False)
     if not bool(np.asarray(resp.ok)):
         print(f"neckjax rate: solver failed: {resp.message} (try --max-steps larger than "
-              f"{args.max_steps}); nothing written", file=sys.stderr)
+              f"{cfg.max_steps}); nothing written", file=sys.stderr)
         return 3
     wall = time.perf_counter() - t0
     scores = E.rate(exp, resp)
@@ -87,10 +74,10 @@ def run(args) -> int:
         "experiment": exp.name, "experiment_file": exp.source, "title": exp.title,
         "dataset": exp.dataset, "rating_until": exp.rating_until,
         "window_s": list(exp.window), "reference": exp.reference,
-        "options": {"model": args.model, "law": args.law, "limits": args.limits,
-                    "gravity": args.gravity, "params": str(args.params) if args.params else
-                    f"default_params({exp.plane!r})", "rtol": o["rtol"], "atol": o["atol"],
-                    "max_steps": args.max_steps, "solver": _run.solver_name(o["solver"])},
+        "options": {**cfg.to_record(), "params": str(args.params) if args.params else
+                    f"default_params({exp.plane!r})"},
+        "run": records.block(command="rate", source=str(args.params) if args.params else None,
+                             plane=params.plane, config=cfg),
         "metric": "ISO/TS 18571:2014 (10 kHz, defaults; reference = corridor centre curve)",
         "scores": {k: v.as_dict() for k, v in scores.items()},
         "solve_wall_s": wall, "neckjax_version": neckjax.__version__,
@@ -103,7 +90,7 @@ def run(args) -> int:
 
         from neckjax.experiments.corridor import plot_vs_corridor
 
-        label = f"{args.model}/{args.law}"
+        label = f"{cfg.model}/{cfg.law}" + ("" if cfg.muscles == "none" else f"/{cfg.muscles}")
         for name, ch in exp.channels.items():
             fig, ax = plt.subplots(figsize=(6, 4))
             t, y = ch.model_curve(resp)

@@ -15,8 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-from neckjax.model.dynamics import MODELS
-from neckjax.model.stiffness import LAWS, LIMITS
 from neckjax.simulation.pulse import CASE_NAMES
 
 DEFAULT_CASE = "rear-32kmh"
@@ -54,22 +52,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run a pulse file that fails the plausibility checks (duration 1 ms-2 s, "
                         "median spacing <= 20 ms, peak 0.1 m/s^2-200 g, T1 rotation <= 1.5 rad); "
                         "default: stop with a message")  # fmt: skip
-    # model/law/limits/gravity/rtol/atol/max-steps/solver: unset -> the run settings of --params,
-    # else neckjax.simulation.records.OPTIONS (1dof, camacho, smooth, no gravity, 1e-6, 1e-8, 16384, rodas5p)
-    p.add_argument("--model", choices=MODELS, default=None,
-                   help="1dof: one rotation per joint (8 coordinates); 2dof: + axial stretch (16) "
-                        "(default 1dof)")  # fmt: skip
     p.add_argument("--plane", choices=("sagittal", "frontal"),
                    help="parameter set: sagittal (flexion/extension: rear and frontal impacts) or "
                         "frontal (frontal plane = lateral bending); default: the case's plane, "
                         "for a --pulse sagittal")  # fmt: skip
-    p.add_argument("--law", choices=LAWS, default=None,
-                   help="camacho: true moment A(e^{Bψ}-1); thesis: k(φ)·φ as printed (default camacho)")
-    p.add_argument("--limits", choices=LIMITS, default=None,
-                   help="joint range-of-motion limits: smooth (C² penalty), stop (stiff linear stop) "
-                        "or none (default smooth)")  # fmt: skip
-    p.add_argument("--gravity", action="store_true", default=None,
-                   help="add gravity, 9.80665 m/s² (default off: the thesis has none)")
     p.add_argument("--head-mass", type=float, metavar="KG",
                    help="head mass [kg], inertia scaled with it (default: the case's, else 4.7 kg "
                         "or the --params file's)")  # fmt: skip
@@ -77,25 +63,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="end time [s] (default: the case's, or the pulse's last sample)")
     p.add_argument("--params", type=Path, metavar="FILE.json",
                    help="parameter set written by neckjax (fit params.json or a summary's params; "
-                        "default: the thesis set of --plane); its run settings (model, law, limits, solver, "
-                        "tolerances) are used unless a flag overrides them")  # fmt: skip
-    p.add_argument("--rtol", type=positive_float, default=None, metavar="TOL",
-                   help="relative tolerance of the ODE solver [-] (default 1e-6)")
-    p.add_argument("--atol", type=positive_float, default=None, metavar="TOL",
-                   help="absolute tolerance of the ODE solver [rad, rad/s] (default 1e-8)")
-    p.add_argument("--max-steps", type=positive_int, default=None, metavar="N",
-                   help="most solver steps before giving up (default 16384)")
-    from neckjax.solvers.choice import DEFAULT_SOLVER, SOLVERS
-
-    p.add_argument("--solver", choices=SOLVERS, default=None,
-                   help=f"ODE solver (default {DEFAULT_SOLVER}: Rosenbrock Rodas5P; kvaerno5: "
-                        "diffrax's ESDIRK with a tuned Newton test)")  # fmt: skip
+                        "default: the thesis set of --plane); its run configuration (model, law, "
+                        "limits, gravity, muscles, solver, tolerances, first step, step budget) is "
+                        "used unless a flag below overrides it")  # fmt: skip
     p.add_argument("--n-save", type=positive_int, default=601, metavar="N",
                    help="number of saved time points, equally spaced from 0 to --t-end (default 601)")
     p.add_argument("--out", type=Path, default=Path("out/simulate"), metavar="DIR",
                    help="output folder, created if needed; files of an earlier simulate run there "
                         "that this run does not write are removed (default out/simulate)")  # fmt: skip
     p.add_argument("--no-plots", action="store_true", help="write no PNG plots (default: write them)")
+    from neckjax.simulation import config
+
+    config.add_arguments(p)  # --model ... --max-steps: unset -> the --params run block, else defaults
 
 
 def _load_inputs(args):
@@ -191,15 +170,11 @@ def run(args) -> int:
         raise ValueError("--pulse-time-unit, --pulse-accel-unit and --pulse-curve need --pulse FILE")
     args.pulse_flagged, args.pulse_notes = False, []
     case, pulse, params, t_end = _load_inputs(args)
-    from neckjax.simulation import records as _run
+    from neckjax.simulation import records
 
-    _run.apply(args, args.params, command="simulate")  # flags > params.json > defaults, on args
-    options = dict(model=args.model, law=args.law, limits=args.limits, gravity=args.gravity)
+    cfg = records.apply(args, args.params, command="simulate")  # flags > params.json > defaults
     t0 = time.perf_counter()
-    resp = nj.simulate(
-        params, pulse, **options, t_end=t_end, n_save=args.n_save, rtol=args.rtol, atol=args.atol,
-        max_steps=args.max_steps, solver=args.solver, throw=False,
-    )  # fmt: skip
+    resp = nj.simulate(params, pulse, config=cfg, t_end=t_end, n_save=args.n_save, throw=False)
     resp.head_x.block_until_ready()
     wall = time.perf_counter() - t0
     if not bool(resp.ok):
@@ -207,7 +182,7 @@ def run(args) -> int:
             hint = ("the pulse failed the plausibility checks above: fix its units rather than "
                     "raising --max-steps")
         else:
-            hint = f"try --max-steps larger than {args.max_steps} or a looser --rtol"
+            hint = f"try --max-steps larger than {cfg.max_steps} or a looser --rtol"
         print(f"neckjax simulate: solver failed: {resp.message} after {int(resp.num_steps)} steps "
               f"({hint}); nothing written", file=sys.stderr)  # fmt: skip
         return 3
@@ -219,11 +194,9 @@ def run(args) -> int:
         "pulse_name": pulse.name,
         "t1_rotation_input": pulse.has_rotation,
         "pulse_notes": args.pulse_notes,
-        "options": {**options, "t_end_s": t_end, "rtol": args.rtol, "atol": args.atol,
-                    "max_steps": args.max_steps, "n_save": args.n_save, "solver": args.solver},
-        "run": _run.block(command="simulate", source=str(args.params) if args.params else None,
-                          plane=params.plane, solver=args.solver, **options,
-                          rtol=args.rtol, atol=args.atol, max_steps=args.max_steps),
+        "options": {**cfg.to_record(), "t_end_s": t_end, "n_save": args.n_save},
+        "run": records.block(command="simulate", source=str(args.params) if args.params else None,
+                             plane=params.plane, config=cfg),
         "solver_stats": {"result": resp.message, "num_steps": int(resp.num_steps),
                          "num_accepted_steps": int(resp.num_accepted_steps),
                          "num_rejected_steps": int(resp.num_rejected_steps),
@@ -238,7 +211,7 @@ def run(args) -> int:
     out = args.out
     figs = {} if args.no_plots else _figures(resp, summary)
     files = _atomic.Outputs(out, "simulate")
-    files.write_text("timeseries.csv", timeseries_csv(resp, args.model))
+    files.write_text("timeseries.csv", timeseries_csv(resp, cfg.model))
     for name, fig in figs.items():
         files.savefig(fig, name, dpi=110)
     if figs:
@@ -250,7 +223,7 @@ def run(args) -> int:
               file=sys.stderr)
     pk = summary["peaks_primary_excursion"]
     print(
-        f"{summary['case'] or args.pulse}: {args.model}/{args.law}/{args.limits}: "
+        f"{summary['case'] or args.pulse}: {cfg.model}/{cfg.law}/{cfg.limits}: "
         f"peak head x {1e3 * pk['head_x_m']['peak']:.1f} mm, z {1e3 * pk['head_z_m']['peak']:.1f} mm, "
         f"rotation {np.degrees(pk['head_rot_rad']['peak']):.1f} deg at {1e3 * pk['head_rot_rad']['time_s']:.0f} ms "
         f"({int(resp.num_steps)} steps, {wall:.1f} s) -> {out}/"
