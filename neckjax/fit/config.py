@@ -37,14 +37,16 @@ from typing import Any
 import numpy as np
 
 from neckjax.core.resources import read_toml
+from neckjax.simulation.config import FIELDS as RUN_FIELDS
+from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
 
 __all__ = ["FitConfig", "load_config", "validate", "build_problem", "nominal_params"]
 
 SECTIONS = {
     "fit": {"name": None, "description": "", "kind": "dynamic"},
-    "model": {"params": "sagittal", "model": "1dof", "law": "camacho", "limits": "smooth",
-              "gravity": False, "head_mass": None, "rtol": 1e-5, "atol": 1e-7,
-              "max_steps": 16384, "solver": "rodas5p", "muscles": "none"},
+    # [model]: the parameter set, plus every RunConfig field (neckjax.simulation.config), whose
+    # defaults are FORMAT_DEFAULTS["fit"] and which are filled in by validate()
+    "model": {"params": "sagittal", "head_mass": None},
     "loss": {"kind": "corridor", "dt": 0.002, "sd_floor": 0.1, "rating_weight": 1.0},
     "optimizer": {"method": "lm", "max_steps": 30, "rtol": 1e-4, "atol": 1e-6,
                   "learning_rate": 0.05, "gtol": 1e-6, "patience": 6, "ftol": 1e-5,
@@ -73,6 +75,16 @@ class FitConfig:
     @property
     def name(self) -> str:
         return self.raw["fit"]["name"]
+
+    @property
+    def run(self) -> RunConfig:
+        """The run configuration of the fit's solves (the RunConfig keys of ``[model]``)."""
+        return RunConfig(**{k: self.raw["model"][k] for k in RUN_FIELDS})
+
+
+def config_run(source: str, model: dict) -> RunConfig:
+    """The :class:`RunConfig` of a ``[model]`` table (defaults: ``FORMAT_DEFAULTS["fit"]``)."""
+    return parse_table(source, "model", model, base=FORMAT_DEFAULTS["fit"])
 
 
 def _err(src, key, msg):
@@ -105,7 +117,7 @@ def validate(raw: dict[str, Any], source: str = "fit config", base_dir: Path | N
     cfg: dict[str, Any] = {}
     for sec, defaults in SECTIONS.items():
         d = raw.get(sec, {})
-        _check_keys(src, sec, d, defaults)
+        _check_keys(src, sec, d, set(defaults) | (set(RUN_FIELDS) if sec == "model" else set()))
         cfg[sec] = {**copy.deepcopy(defaults), **copy.deepcopy(d)}
     f = cfg["fit"]
     if not f["name"]:
@@ -113,17 +125,7 @@ def validate(raw: dict[str, Any], source: str = "fit config", base_dir: Path | N
     if f["kind"] not in ("dynamic", "static"):
         raise _err(src, "fit.kind", f"'dynamic' or 'static', got {f['kind']!r}")
     m = cfg["model"]
-    for key, allowed in (("model", ("1dof", "2dof")), ("law", ("camacho", "thesis")),
-                         ("limits", ("none", "smooth", "stop")), ("muscles", ("none", "reflex"))):
-        if m[key] not in allowed:
-            raise _err(src, f"model.{key}", f"one of {allowed}, got {m[key]!r}")
-    for key in ("rtol", "atol"):
-        _number(src, f"model.{key}", m[key], lo=0)
-    from neckjax.solvers.choice import SOLVERS
-
-    if m["solver"] not in SOLVERS:
-        raise _err(src, "model.solver", f"one of {SOLVERS}, got {m['solver']!r}")
-    _number(src, "model.max_steps", m["max_steps"], lo=0, integer=True)
+    m.update(dataclasses.asdict(config_run(src, m)))
     if m["head_mass"] is not None:
         _number(src, "model.head_mass", m["head_mass"], lo=0)
     if not isinstance(m["params"], str):
@@ -303,10 +305,21 @@ def resolve(path_or_name: str | Path | None) -> Path:
     raise FileNotFoundError(f"fit config not found: {p} (shipped fits: {', '.join(shipped)})")
 
 
-def load_config(path: str | Path | None = None) -> FitConfig:
-    """Read and validate a fit TOML file (or a shipped fit by name; default ``nbdl15g_frontal``)."""
+def load_config(path: str | Path | None = None, *, run: dict | None = None) -> FitConfig:
+    """Read and validate a fit TOML file (or a shipped fit by name; default ``nbdl15g_frontal``).
+
+    ``run``: RunConfig fields (``{"muscles": "reflex"}``, the ``neckjax fit`` flags) that replace
+    those of the file's ``[model]`` table; they are part of the configuration and its hash."""
     path = resolve(path)
-    return validate(read_toml(path, "fit config"), str(path), path.parent)
+    raw = read_toml(path, "fit config")
+    if run:
+        unknown = sorted(set(run) - set(RUN_FIELDS))
+        if unknown:
+            raise ValueError(f"run options {unknown} are not RunConfig fields {list(RUN_FIELDS)}")
+        model = raw.setdefault("model", {})
+        if isinstance(model, dict):
+            model.update(run)
+    return validate(raw, str(path), path.parent)
 
 
 # ---- building the problem -----------------------------------------------------------------
@@ -407,10 +420,7 @@ def build_problem(cfg: FitConfig):
     info: dict[str, Any] = {}
     if cfg["fit"]["kind"] == "static":
         return StaticProblem(pmap, _static_curves(cfg)), info
-    options = dict(model=m["model"], law=m["law"], limits=m["limits"], gravity=m["gravity"],
-                   rtol=m["rtol"], atol=m["atol"], max_steps=m["max_steps"], solver=m["solver"])
-    if m["muscles"] != "none":  # only then, so that passive fits pass exactly what they did
-        options["muscles"] = m["muscles"]
+    options = cfg.run.simulate_kwargs()
     fexps = []
     for i, e in enumerate(cfg["experiments"]):
         if e["name"] == "synthetic":

@@ -165,9 +165,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
     if cfg["validation"]["nbdl_subjects"]:
         from neckjax.fit.validation import nbdl_subject_check
 
-        opts = {k: problem.options[k] for k in ("model", "law", "limits", "gravity", "rtol",
-                                                 "atol", "max_steps", "muscles")
-                if k in problem.options}
+        opts = cfg.run.simulate_kwargs()
         subjects = []
         for label, p in (("thesis", pmap.nominal), ("fitted", fitted)):
             for row in nbdl_subject_check(p, **opts):
@@ -247,10 +245,10 @@ def _safe(name):
 
 
 def _write_values(path, nominal, fitted):
-    from neckjax.model.params import _RANGES, JOINT_NAMES
+    from neckjax.model.params import JOINT_NAMES, RANGES
 
     rows = []
-    for field, (_, _, unit) in _RANGES.items():
+    for field, (_, _, unit) in RANGES.items():
         a, b = np.atleast_1d(np.asarray(getattr(nominal, field))), np.atleast_1d(
             np.asarray(getattr(fitted, field)))
         for j in range(a.size):
@@ -434,10 +432,8 @@ def _report_md(s, unc, prof) -> str:
 
 
 def _run_block(cfg, params) -> dict:
-    """The run settings the fitted set belongs to (``params.json`` "run", :mod:`neckjax.simulation.records`)."""
-    from neckjax.simulation import records as _run
+    """The run configuration the fitted set belongs to (``params.json`` "run",
+    :mod:`neckjax.simulation.records`): every :class:`~neckjax.simulation.config.RunConfig` field."""
+    from neckjax.simulation import records
 
-    m = cfg["model"]
-    return _run.block(command="fit", source=str(cfg.source), plane=params.plane, model=m["model"],
-                      law=m["law"], limits=m["limits"], gravity=m["gravity"], rtol=m["rtol"],
-                      atol=m["atol"], max_steps=m["max_steps"], solver=m.get("solver"))
+    return records.block(command="fit", source=str(cfg.source), plane=params.plane, config=cfg.run)

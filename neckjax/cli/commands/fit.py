@@ -35,6 +35,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true",
                    help="no progress bar (on a terminal) or per-step lines (otherwise); "
                         "default: show progress on stderr")  # fmt: skip
+    from neckjax.simulation import config
+
+    # the [model] run keys of CONFIG, overridden by these flags (--max-steps is the optimiser's)
+    config.add_arguments(p, defaults=config.FORMAT_DEFAULTS["fit"], rename=RENAME)
+
+
+#: run flags renamed where the fit command already uses the name
+RENAME = {"max_steps": "--solver-max-steps"}
 
 
 def run(args) -> int:
@@ -42,8 +50,18 @@ def run(args) -> int:
     from neckjax.fit.config import load_config
     from neckjax.fit.run import run_fit
 
+    from neckjax.simulation import config
+
     check_out_dir(args.out)
+    flags = config.from_args(args)
     cfg = load_config(args.config)
+    if flags:
+        file_run = cfg.run
+        cfg = load_config(args.config, run=flags)
+        for k, v in flags.items():
+            if getattr(file_run, k) != v:
+                print(f"neckjax fit: {RENAME.get(k, '--' + k.replace('_', '-'))} {v} overrides "
+                      f"{cfg.source} (model.{k} = {getattr(file_run, k)!r})", file=sys.stderr)
 
     def log(msg):
         print(msg, file=sys.stderr)
