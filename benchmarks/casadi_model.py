@@ -1,6 +1,6 @@
 """The head-neck equations in CasADi SX, integrated by SUNDIALS CVODES (BDF + Newton): a peer.
 
-Exactly the equations of ``numpy_model.py`` (spec ``mbd.md`` §2, the Camacho / thesis laws of §2.3,
+Exactly the equations of ``numpy_model.py`` (docs/model.md §2, the Camacho / thesis laws of §2.3,
 the smooth stops of §4, the gated stop damping ``c_lim`` of ``neckjax.model.stiffness``), same
 state y = (θ (8), [l (8)], θ̇ (8), [l̇ (8)]) in SI units (l in m, unscaled, as the NumPy model), so
 that (rtol, atol) mean the same as for scipy. No T1 rotation.
@@ -369,7 +369,7 @@ def _ldl_solve(ca, A, b):
 
 
 def _pen(ca, x, d):
-    """One-sided C² penalty P(x) of spec §4 (zero for x <= 0)."""
+    """One-sided C² penalty P(x) of docs/model.md §4 (zero for x <= 0)."""
     u = ca.fmin(ca.fmax(x / d, 0.0), 1.0)
     return ca.if_else(x <= 0.0, 0.0 * x, ca.if_else(x <= d, d * (u**3 - 0.5 * u**4), x - 0.5 * d))
 

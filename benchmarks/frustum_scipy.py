@@ -1,6 +1,6 @@
 """NumPy/SciPy implementation of the frustum fold model, the comparison for bench_frustum.py.
 
-Same model and default options as ``neckjax.frustum`` (spec ``shared/spec/frustum.md``): von Mises
+Same model and default options as ``neckjax.frustum`` (``docs/frustum.md``): von Mises
 hinge, signed penetration work, consistent a-b segment, revised L1*, L2*, cost
 ``F̄_shell + F̄_inter``. Interaction work by adaptive ``scipy.integrate.quad``; (m, h2) by the
 spec's procedure: a coarse grid then ``scipy.optimize.minimize`` (Nelder-Mead with bounds).

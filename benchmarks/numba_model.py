@@ -1,6 +1,6 @@
 """The head-neck equations with a numba-compiled right-hand side, for scipy ``solve_ivp``: a peer.
 
-Exactly the equations of ``numpy_model.py`` (spec ``mbd.md`` §2, the Camacho / thesis laws of §2.3,
+Exactly the equations of ``numpy_model.py`` (docs/model.md §2, the Camacho / thesis laws of §2.3,
 the smooth stops of §4, plus the gated stop damping ``c_lim`` of ``neckjax.model.stiffness``), same
 state y = (θ (8), [l (8)], θ̇ (8), [l̇ (8)]) in SI units and the same linear interpolation of the
 pulse samples (``np.interp``), written as explicit loops and ``@numba.njit``-compiled (``nopython``,

@@ -1,6 +1,6 @@
 """Plain NumPy implementation of the head-neck equations: the RHS a scipy user would write.
 
-The closed-form equations of spec ``mbd.md`` §2 (O(N²) matrices, ``np.linalg.solve``), the Camacho /
+The closed-form equations of docs/model.md §2 (O(N²) matrices, ``np.linalg.solve``), the Camacho /
 thesis laws of §2.3 and the smooth stops of §4, with the measured T1 acceleration interpolated
 linearly from the pulse samples. No T1 rotation (the benchmark case has none) and no JAX: this is the
 baseline that ``benchmarks/bench_simulate.py`` times against ``neckjax.simulate``.
@@ -117,6 +117,6 @@ class NumpyNeck:
 
 
 def _pen(x, d):
-    """One-sided C² penalty P(x) of spec §4 (zero for x <= 0)."""
+    """One-sided C² penalty P(x) of docs/model.md §4 (zero for x <= 0)."""
     u = np.clip(x / d, 0.0, 1.0)
     return np.where(x <= 0.0, 0.0, np.where(x <= d, d * (u**3 - 0.5 * u**4), x - 0.5 * d))

@@ -17,7 +17,7 @@
 # Kinematically admissible three-limb folding model of a foam-filled conical frustum under axial
 # crushing, with shell-foam penetration and interfacial friction (thesis chapter 7; Yang et al.,
 # *Int. J. Crashworthiness* 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462). The equations
-# are those of `shared/spec/frustum.md`; every assumption [A] there is a `CrushOptions` field.
+# are those of `docs/frustum.md`; every modelling choice there (§12) is a `CrushOptions` field.
 #
 # Everything is SI inside (m, N, Pa, rad); tables below print mm, kN and degrees.
 # `SMOKE=1` shrinks the design sweep.
@@ -109,7 +109,7 @@ for f, (unit, k) in units.items():
 # ## Taper angle: penetration and friction over fold 1 (thesis Fig. 7.10)
 # m = 0.4, h2 = 0.8 h0, c_f = 0.2. The penetration force grows with the taper angle, as the
 # thesis says; the friction force also grows here, whereas the thesis reports the opposite
-# (spec §13 lists this as not reproduced).
+# (docs/frustum.md §13 lists this as not reproduced).
 
 # %%
 d710 = report.fig710_data(sample, c_f=0.2, opts=opts)

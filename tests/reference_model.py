@@ -1,6 +1,6 @@
 """Independent reference implementation of the planar head-neck model (test-suite only).
 
-Written from ``shared/spec/mbd.md`` without looking at ``neckjax.model.dynamics``; the only things
+Written from ``docs/model.md`` without looking at ``neckjax.model.dynamics``; the only things
 taken from neckjax are parameter *values* (``NeckParams`` leaves) and the pulse samples.
 
 Equations of motion
@@ -15,8 +15,8 @@ They are derived here with sympy straight from the Lagrangian, for the 1-DOF mod
 * Kinetic energy T = 1/2 sum m_i |dr_i/dt|^2 + 1/2 sum I_i dTheta_i/dt^2, where d/dt includes the
   explicit beta(t) dependence (d/dt = sum dq/dt d/dq + dbeta/dt d/dbeta).
 * Potential V = sum_i W_i(phi_i) [+ 1/2 sum k_e (l - l0)^2] with phi = T(theta - theta0) (independent of
-  beta) and W_i the integral of the joint law (spec §2.3 plus the §4 penalty); the rotational part is
-  applied as (d phi/d q)^T M(phi), which is exactly dV/dq.
+  beta) and W_i the integral of the joint law (docs/model.md §2.3 plus the §4 penalty); the
+  rotational part is applied as (d phi/d q)^T M(phi), which is exactly dV/dq.
 * Rayleigh R = 1/2 sum c_r dphi/dt^2 [+ 1/2 sum c_e dl/dt^2].
 * Generalized forces of the inertial field g = -(a_x, a_z [+ g0]) (measured T1 acceleration in the
   non-rotating axes): Q_k = sum_i m_i g . d r_i / d q_k.
@@ -244,7 +244,7 @@ def _compile_c(groups, outputs, name):
 
 
 # --------------------------------------------------------------------------------------------
-# constitutive laws (spec §2.3) and smooth stops (spec §4), NumPy
+# constitutive laws (docs/model.md §2.3) and smooth stops (docs/model.md §4), NumPy
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RefParams:
@@ -292,7 +292,7 @@ def _branch(phi, p: RefParams):
 
 
 def law_moment(phi, p: RefParams, law: str):
-    """Restoring moment M(phi) [N m], + for extension (spec §2.3)."""
+    """Restoring moment M(phi) [N m], + for extension (docs/model.md §2.3)."""
     a, b = _branch(phi, p)
     u = b * np.abs(phi) / DEG
     if law == "camacho":

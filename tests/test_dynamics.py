@@ -127,8 +127,8 @@ def test_stiffness_potentials_are_integrals_of_moments():
 
 
 def test_camacho_law_reference_values():
-    """Hand-computed values of the two laws at C2-C3 in extension (spec §2.3: 19.9 vs 2.97 N·m at
-    the 6.6° limit)."""
+    """Hand-computed values of the two laws at C2-C3 in extension (docs/model.md §2.3: 19.9 vs 2.97 N·m
+    at the 6.6° limit)."""
     params = nj.sagittal()
     j = nj.model.params.JOINT_NAMES.index("C2-C3")
     phi = jnp.zeros(N_LINKS).at[j].set(np.deg2rad(6.6))

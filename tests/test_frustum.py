@@ -1,4 +1,4 @@
-"""Tests of the foam-filled frustum crush model (neckjax.frustum), spec shared/spec/frustum.md.
+"""Tests of the foam-filled frustum crush model (neckjax.frustum), docs/frustum.md.
 
 Compiled functions are module-level and shared between tests so that each program compiles once.
 """
@@ -75,7 +75,7 @@ def cases():
     return list(c), optimise_designs(stack(list(c.values())), a1=1.0, opts=OPTS)
 
 
-# ---------------------------------------------------------------- closed forms (spec §7, §3)
+# ------------------------------------------------------- closed forms (docs/frustum.md §7, §3)
 
 
 def test_cylinder_later_fold_matches_closed_form():
@@ -88,7 +88,8 @@ def test_cylinder_later_fold_matches_closed_form():
         np.testing.assert_allclose(
             float(ff1.total), float(cylinder_mean_force(R, t, s, m, h, first=True)), rtol=1e-12
         )
-    # optimum of the model (BFGS through optimistix) against the closed-form optimum of spec §7
+    # optimum of the model (BFGS through optimistix) against the closed-form optimum of
+    # docs/frustum.md §7
     m_c, h_c, f_c = cylinder_optimum(R, t, s)
     np.testing.assert_allclose([m_c, h_c * 1e3, f_c / 1e3], [0.5248, 20.968, 14.822], atol=1e-3)
     opt = _opt_one(cyl, 0.0, cyl.R_top, OPTS)
@@ -96,7 +97,7 @@ def test_cylinder_later_fold_matches_closed_form():
     np.testing.assert_allclose(float(opt.m), m_c, rtol=1e-6)
     np.testing.assert_allclose(float(opt.h2), h_c, rtol=1e-6)
     np.testing.assert_allclose(float(opt.force.total), f_c, rtol=1e-10)
-    # h* ≈ 1.65 h0 (spec §7)
+    # h* ≈ 1.65 h0 (docs/frustum.md §7)
     assert abs(h_c / float(h0(R, t)) - 1.65) < 0.01
 
 
@@ -129,7 +130,8 @@ def test_kinematics_compatibility_and_full_collapse():
 
 
 def test_penetration_and_friction_match_printed_eqs_7_37_7_43():
-    """Fold 1 (λ1 = m h1): the I0/I1 assembly equals the expanded eq 7.37 and eq 7.43 (spec §3.4-5)."""
+    """Fold 1 (λ1 = m h1): the I0/I1 assembly equals the expanded eq 7.37 and eq 7.43
+    (docs/frustum.md §3.4-5)."""
     d = SAMPLE.replace(c_f=0.2)
     m, h2 = 0.4, 0.8 * float(h0(d.R_top, d.t0))
     fold = fold_geometry(d, m, h2, 1.0, d.R_top)
@@ -202,7 +204,7 @@ def test_optimum_matches_dense_grid_and_vmap_equals_loop(cases):
 
 
 def test_friction_raises_force_lowers_m_and_fold_length(cases):
-    """Thesis §7.4.3 / Fig 7.8; spec §13 ✓ rows."""
+    """Thesis §7.4.3 / Fig 7.8; docs/frustum.md §13, the reproduced statements."""
     names, opt = cases
     cost = np.asarray((opt.force.shell + opt.force.inter) / opt.force.N)
     m, hr = np.asarray(opt.m), np.asarray(opt.h_over_h0)
@@ -211,17 +213,19 @@ def test_friction_raises_force_lowers_m_and_fold_length(cases):
     assert np.all(np.diff(np.asarray(opt.force.total)[foam]) > 0)
     assert np.all(np.diff(m[foam]) < 0)
     assert np.all(np.diff(hr[foam]) < 0)
-    # empty frustum: largest m and the longest fold (fold 1: m 0.527 vs 0.27-0.32, spec §13)
+    # empty frustum: largest m and the longest fold (fold 1: m 0.527 vs 0.27-0.32,
+    # docs/frustum.md §13)
     assert names[4] == "empty"
     assert m[4] > m[foam].max() + 0.15 and hr[4] > hr[foam].max() + 0.2
     np.testing.assert_allclose(m[4], 0.527, atol=2e-3)
     assert np.all((m[foam] > 0.25) & (m[foam] < 0.33))
-    # "h around h0" (spec §11.1: h2* = 0.92-0.93 h0 for the foam-filled first fold)
+    # "h around h0" (docs/frustum.md §11.1: h2* = 0.92-0.93 h0 for the foam-filled first fold)
     assert np.all((hr[foam] > 0.9) & (hr[foam] < 0.95))
 
 
 def test_penetration_force_grows_with_taper_angle():
-    """Fig 7.10(a); spec §13: fold 1, m = 0.4, h2 = 0.8 h0: mean 3.5 -> 8.1 kN for 0 -> 12°."""
+    """Fig 7.10(a); docs/frustum.md §13: fold 1, m = 0.4, h2 = 0.8 h0: mean 3.5 -> 8.1 kN for 0 ->
+    12°."""
     d = SAMPLE.replace(c_f=0.2)
     hh = 0.8 * float(h0(d.R_top, d.t0))
     ind = []
@@ -233,7 +237,8 @@ def test_penetration_force_grows_with_taper_angle():
 
 
 def test_revised_interaction_region_raises_forces_more_at_small_m():
-    """Thesis §7.4.2 / Fig 7.6; spec §13: F_ind +28 % at m = 0.2, +5 % at m = 0.6 (fold 1, h = h0)."""
+    """Thesis §7.4.2 / Fig 7.6; docs/frustum.md §13: F_ind +28 % at m = 0.2, +5 % at m = 0.6 (fold
+    1, h = h0)."""
     d = SAMPLE.replace(c_f=0.2)
     hh = float(h0(d.R_top, d.t0))
     old = CrushOptions(update_L=False)
@@ -248,7 +253,8 @@ def test_revised_interaction_region_raises_forces_more_at_small_m():
 
 @pytest.mark.slow
 def test_successive_folds_grow_and_fill_the_stroke():
-    """Thesis Fig 7.5: the force grows fold to fold with the radius; spec §6 procedure."""
+    """Thesis Fig 7.5: the force grows fold to fold with the radius; docs/frustum.md §6
+    procedure."""
     h = _history(SAMPLE.replace(c_f=0.2), OPTS)
     act = np.asarray(h.active)
     n = int(act.sum())
@@ -262,7 +268,8 @@ def test_successive_folds_grow_and_fill_the_stroke():
     assert u0[-1] < float(SAMPLE.L) <= u0[-1] + f.du[-1]
     run = np.asarray(h.running_mean)[:n]
     np.testing.assert_allclose(run[-1], np.sum(f.total * f.du) / np.sum(f.du), rtol=1e-12)
-    # later folds (default, consistent kinematics): m* ≈ 0.48-0.53, h2 ≈ 1.37-1.44 h0 (spec A5)
+    # later folds (default, consistent kinematics): m* ≈ 0.48-0.53, h2 ≈ 1.37-1.44 h0
+    # (docs/frustum.md §12)
     hr = f.h2 / f.h0
     assert np.all((f.m[1:] > 0.47) & (f.m[1:] < 0.54)) and np.all((hr[1:] > 1.35) & (hr[1:] < 1.46))
     # energy at fold boundaries equals the sum of fold works
@@ -334,7 +341,8 @@ def test_frustum_indicators_consistent_with_history():
     n = int(np.sum(h.active))
     f = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], h.fold)
     np.testing.assert_allclose(float(ind.F_mean), float(ind.TEA) / float(d.L), rtol=1e-14)
-    # the peak is the squash load of the last fold reached (each fold starts above it, spec §10)
+    # the peak is the squash load of the last fold reached (each fold starts above it,
+    # docs/frustum.md §10)
     sq = 2 * np.pi * f.R_b * float(d.t0 * d.r * d.sigma_y) + float(d.sigma_foam) * np.pi * (f.R_b + f.R_f) ** 2 / 4
     np.testing.assert_allclose(float(ind.F_peak), sq.max(), rtol=1e-12)
     assert 0 < float(ind.CFE) < 1 and 0 < float(ind.SE) <= 1 and 0.3 < float(ind.mass) < 0.6

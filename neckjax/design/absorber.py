@@ -15,10 +15,10 @@ force ``F(u)``; two tabulations, both linear between their nodes and held beyond
 
 Both are differentiable in the design through the implicit (m, h) optimum of every fold.
 
-Bottoming-out [A]: the crush model flattens the walls completely (spec A7); a real tube densifies
-after an *effective* stroke ``s_u = η L`` (spec §8: an effective-crush factor of about 0.7-0.75
-reconciles the energy models with empirical fits). Beyond ``s_u`` the absorber acts as a stiff
-linear contact, ``F(u) = F(s_u) + k_b (u - s_u)``.
+Bottoming-out [A]: the crush model flattens the walls completely (docs/frustum.md §12); a real tube
+densifies after an *effective* stroke ``s_u = η L`` (docs/frustum.md §8: an effective-crush factor
+of about 0.7-0.75 reconciles the energy models with empirical fits). Beyond ``s_u`` the absorber
+acts as a stiff linear contact, ``F(u) = F(s_u) + k_b (u - s_u)``.
 
 SI units: m, N, J, kg.
 """

@@ -1,7 +1,7 @@
 """Foam-filled conical frustum under axial crushing: kinematically admissible three-limb folding
 model with shell-foam penetration and friction (thesis ch. 7; Yang et al., Int. J. Crashworthiness
 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462), its (m, h) minimisation, crashworthiness
-indicators and absorber design. SI units inside. Equations: ``shared/spec/frustum.md``.
+indicators and absorber design. SI units inside. Equations: ``docs/frustum.md``.
 """
 
 from neckjax.frustum.crush import crush_history as crush_history

@@ -1,23 +1,24 @@
-"""Crushing force of the foam-filled frustum: one fold and successive folds (spec §3-§6).
+"""Crushing force of the foam-filled frustum: one fold and successive folds (docs/frustum.md §3-§6).
 
 The instantaneous force is ``F = (dW/dθ1)/(du/dθ1)`` (eqs 7.20, 7.23) with
 
-* hinge bending ``W_b`` (eq 7.12 with ``(1-a1)``, closed form spec §3.1),
-* circumferential (hoop) stretching/compression ``W_c`` (eq 7.14, closed form spec §3.2),
+* hinge bending ``W_b`` (eq 7.12 with ``(1-a1)``, closed form docs/frustum.md §3.1),
+* circumferential (hoop) stretching/compression ``W_c`` (eq 7.14, closed form docs/frustum.md §3.2),
 * foam crushing ``F_foam = σ_f π (R_b + R_f)²/4`` (eqs 7.15-7.17),
 * shell penetration into the foam ``W_ind`` with the revised lengths ``L1*, L2*``
-  (eqs 7.28-7.37, spec §3.4),
-* shell-foam friction ``W_fr`` (eqs 7.38-7.44, spec §3.5).
+  (eqs 7.28-7.37, docs/frustum.md §3.4),
+* shell-foam friction ``W_fr`` (eqs 7.38-7.44, docs/frustum.md §3.5).
 
 The mean force of a fold (eq 7.24) integrates the rates in ``θ1`` (bounded integrand) with
 Gauss-Legendre nodes; the shell part is closed form (one fold: :mod:`neckjax.frustum.fold`,
 re-exported here). Successive folds update the radii fold to fold
-(``b^(i+1) = f^(i)``) and re-optimise (m, h) in each fold until the stroke is used (spec §6).
+(``b^(i+1) = f^(i)``) and re-optimise (m, h) in each fold until the stroke is used
+(docs/frustum.md §6).
 
 All functions are pure and work under ``jit``/``vmap``/``grad``. SI units: m, rad, N, Pa, J.
 
 Reference: Yang et al., Int. J. Crashworthiness 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462;
-spec ``shared/spec/frustum.md``.
+``docs/frustum.md``.
 """
 
 from __future__ import annotations
@@ -86,7 +87,7 @@ class History(NamedTuple):
 
 
 def crush_history(design: FrustumDesign, opts: CrushOptions = _DEFAULT) -> History:
-    """Successive folds until the stroke ``L`` is used (spec §6).
+    """Successive folds until the stroke ``L`` is used (docs/frustum.md §6).
 
     Fold 1 starts at ``R_top`` with ``a1 = 1``; fold ``i+1`` starts at ``R_f`` of fold ``i``
     (``b^(i+1) = f^(i)``) with ``a1 = 0``. In each fold (m, h) minimise ``F̄_shell + F̄_inter``
@@ -153,7 +154,8 @@ def work_at(
 def cylinder_mean_force(
     R: jax.Array, t: jax.Array, sigma: jax.Array, m: jax.Array, h: jax.Array, first: bool = False
 ) -> jax.Array:
-    """Closed-form mean force of the empty cylinder (α = 0, r = 1, von Mises hinge) [N] (spec §7).
+    """Closed-form mean force of the empty cylinder (α = 0, r = 1, von Mises hinge) [N]
+    (docs/frustum.md §7).
 
     Later fold: ``3π² R M_p/h + 2π(1-2m) M_p + π σ t h [m² + (1-m)²]``; first fold:
     ``{2π M_p[5πR/2 + 2(1-2m)h] + π σ t h² [3m² + 2(1-m)²]}/((2+m) h)``, ``M_p = σ t²/(2√3)``.
@@ -172,8 +174,9 @@ def cylinder_mean_force(
 
 
 def cylinder_optimum(R: float, t: float, sigma: float) -> tuple[float, float, float]:
-    """Optimum ``(m*, h*, F̄*)`` of the later-fold cylinder closed form (spec §7), by fixed-point
-    iteration of ``m* = 1/2 + M_p/(σ t h)``, ``h*² = 3π R M_p/(σ t [m² + (1-m)²])``. SI units."""
+    """Optimum ``(m*, h*, F̄*)`` of the later-fold cylinder closed form (docs/frustum.md §7), by
+    fixed-point iteration of ``m* = 1/2 + M_p/(σ t h)``, ``h*² = 3π R M_p/(σ t [m² + (1-m)²])``. SI
+    units."""
     Mp = sigma * t**2 / (2.0 * np.sqrt(3.0))
     m, h = 0.5, np.sqrt(3 * np.pi * R * Mp / (sigma * t * 0.5))
     for _ in range(200):

@@ -1,13 +1,14 @@
-"""One fold of the foam-filled frustum: energy rates, mean force, instantaneous force (spec §3-§5).
+"""One fold of the foam-filled frustum: energy rates, mean force, instantaneous force
+(docs/frustum.md §3-§5).
 
 The instantaneous force is ``F = (dW/dθ1)/(du/dθ1)`` (eqs 7.20, 7.23) with
 
-* hinge bending ``W_b`` (eq 7.12 with ``(1-a1)``, closed form spec §3.1),
-* circumferential (hoop) stretching/compression ``W_c`` (eq 7.14, closed form spec §3.2),
+* hinge bending ``W_b`` (eq 7.12 with ``(1-a1)``, closed form docs/frustum.md §3.1),
+* circumferential (hoop) stretching/compression ``W_c`` (eq 7.14, closed form docs/frustum.md §3.2),
 * foam crushing ``F_foam = σ_f π (R_b + R_f)²/4`` (eqs 7.15-7.17),
 * shell penetration into the foam ``W_ind`` with the revised lengths ``L1*, L2*``
-  (eqs 7.28-7.37, spec §3.4),
-* shell-foam friction ``W_fr`` (eqs 7.38-7.44, spec §3.5).
+  (eqs 7.28-7.37, docs/frustum.md §3.4),
+* shell-foam friction ``W_fr`` (eqs 7.38-7.44, docs/frustum.md §3.5).
 
 The mean force of a fold (eq 7.24) integrates the rates in ``θ1`` (bounded integrand) with
 Gauss-Legendre nodes; the shell part is closed form. Successive folds (and the fold optimisation
@@ -17,7 +18,7 @@ these names: the layers are fold <- optimize <- crush, without an import circle.
 All functions are pure and work under ``jit``/``vmap``/``grad``. SI units: m, rad, N, Pa, J.
 
 Reference: Yang et al., Int. J. Crashworthiness 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462;
-spec ``shared/spec/frustum.md``.
+``docs/frustum.md``.
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ def _nodes(upper: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
 
 
 def hinge_moment(design: FrustumDesign, opts: CrushOptions = _DEFAULT) -> jax.Array:
-    """Fully plastic hinge moment per unit circumferential length ``M_p`` [N m/m] (spec A1, §11.1).
+    """Fully plastic hinge moment per unit circumferential length ``M_p`` [N m/m]
+    (docs/frustum.md §11.1, §12).
 
     ``"von_mises"``: ``σ_y t0²/(2√3)`` (default); ``"tresca"``: ``σ_y t0²/4``; ``"printed"``:
     ``π σ_y t0²/(2√3)`` (eq 7.13 as printed). ``hinge_r`` multiplies by ``2r/(1+r)``.
@@ -104,7 +106,8 @@ def _safe_ratio(num, den):
 
 
 def _Q(design: FrustumDesign, fold: FoldGeometry) -> jax.Array:
-    """Hoop factor ``Q = h1²[(1+a1) r m² + (1-m)²] + h1 h2[(1-m)² + r m²]`` [m²] (spec §3.2)."""
+    """Hoop factor ``Q = h1²[(1+a1) r m² + (1-m)²] + h1 h2[(1-m)² + r m²]`` [m²]
+    (docs/frustum.md §3.2)."""
     m, h1, h2, a1, r = fold.m, fold.h1, fold.h2, fold.a1, design.r
     return h1**2 * ((1.0 + a1) * r * m**2 + (1.0 - m) ** 2) + h1 * h2 * ((1.0 - m) ** 2 + r * m**2)
 
@@ -125,7 +128,7 @@ class Rates(NamedTuple):
 def energy_rates(
     design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = _DEFAULT
 ) -> Rates:
-    """Energy dissipation rates of a fold at ``θ1`` (elementwise), spec §3.1-§3.5.
+    """Energy dissipation rates of a fold at ``θ1`` (elementwise), docs/frustum.md §3.1-§3.5.
 
     Hinge bending (eq 7.12): ``2π M_p [(1-a1) R_b + R_c + (R_c + R_e) θ2' + R_e + R_f]``.
     Hoop (eq 7.14): ``π σ_y t0 cos(θ1+α) Q``.
@@ -185,7 +188,7 @@ def energy_rates(
 def shell_work(
     design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = _DEFAULT
 ) -> tuple[jax.Array, jax.Array]:
-    """Closed-form bending and hoop work from 0 to ``θ1`` [J] (spec §3.1-§3.2, [R]).
+    """Closed-form bending and hoop work from 0 to ``θ1`` [J] (docs/frustum.md §3.1-§3.2, [R]).
 
     ``W_b = 2π M_p {[(2-a1) R_b + 2 R_f] θ1 + 2 R_d θ2 + (1-2m)(h1 C1 + h2 C2)}``,
     ``W_c = π σ_y t0 (sin(θ1+α) - sin α) Q``.

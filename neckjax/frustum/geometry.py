@@ -1,10 +1,10 @@
-"""Geometry and kinematics of the three-limb fold of a conical frustum (spec §2).
+"""Geometry and kinematics of the three-limb fold of a conical frustum (docs/frustum.md §2).
 
 Pure functions, elementwise in ``theta1``; SI units (m, rad). Frame: ``r`` radial, ``z`` axial and
 positive towards the platen; the small end is on top, so radii grow downwards along the generator.
 
 Reference: Yang et al., Int. J. Crashworthiness 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462,
-eqs 7.1-7.9; spec ``shared/spec/frustum.md`` §2.
+eqs 7.1-7.9; ``docs/frustum.md`` §2.
 """
 
 from __future__ import annotations
@@ -72,7 +72,8 @@ def fold_geometry(
     the previous fold's ``R_f``), ``R_d = R_b + (1-m)(h1+h2) sin α``, ``R_f = R_b + (h1+h2) sin α``.
 
     Args:
-        m: folding parameter [-]; h2: length of limb 2 [m] (the design variable h, spec A8);
+        m: folding parameter [-]; h2: length of limb 2 [m] (the design variable h,
+            docs/frustum.md §1);
         a1: first-fold switch (1 or 0) [-]; R_in: radius where the fold starts [m].
     """
     alpha = design.alpha
@@ -85,7 +86,7 @@ def fold_geometry(
 
 
 class Kinematics(NamedTuple):
-    """Kinematic functions of ``θ1`` (spec §2.1); angles [rad], lengths [m]."""
+    """Kinematic functions of ``θ1`` (docs/frustum.md §2.1); angles [rad], lengths [m]."""
 
     theta1: jax.Array
     theta2: jax.Array
@@ -101,7 +102,8 @@ class Kinematics(NamedTuple):
 
 
 def kinematics(fold: FoldGeometry, theta1: jax.Array) -> Kinematics:
-    """Kinematics of the fold at limb-1 rotation ``θ1 ∈ [0, π/2 - α]`` (spec §2.1, eqs 7.6, 7.8).
+    """Kinematics of the fold at limb-1 rotation ``θ1 ∈ [0, π/2 - α]`` (docs/frustum.md §2.1, eqs
+    7.6, 7.8).
 
     Compatibility (eq 7.6): ``sin(θ2 - α) = K sin(θ1 + α) - (K + 1) sin α``. The robust forms are
     used (no 0/0 and finite gradients at full collapse): with ``ε = θ_f - θ1``,
@@ -130,7 +132,8 @@ def kinematics(fold: FoldGeometry, theta1: jax.Array) -> Kinematics:
 
 
 def fold_crush(fold: FoldGeometry) -> jax.Array:
-    """Crush distance of one complete fold, ``Δu = [h2 + (1 + a1 m) h1] cos α`` [m] (spec A7)."""
+    """Crush distance of one complete fold, ``Δu = [h2 + (1 + a1 m) h1] cos α`` [m]
+    (docs/frustum.md §12)."""
     return (fold.h2 + (1.0 + fold.a1 * fold.m) * fold.h1) * jnp.cos(fold.alpha)
 
 
@@ -165,8 +168,8 @@ def mass(design: FrustumDesign) -> jax.Array:
 
 
 def squash_load(design: FrustumDesign, fold: FoldGeometry) -> jax.Array:
-    """Squash load of a fold, ``2π R_b t0 r σ_y + σ_f π (R_b + R_f)²/4`` [N] (spec §10): the cap
-    of the instantaneous force in plots and for the peak force."""
+    """Squash load of a fold, ``2π R_b t0 r σ_y + σ_f π (R_b + R_f)²/4`` [N] (docs/frustum.md §10):
+    the cap of the instantaneous force in plots and for the peak force."""
     return (
         2.0 * jnp.pi * fold.R_b * design.t0 * design.r * design.sigma_y
         + design.sigma_foam * 0.25 * jnp.pi * (fold.R_b + fold.R_f) ** 2

@@ -8,12 +8,12 @@
 
 :func:`curve_indicators` works on any sampled curve (trapezoidal rule). :func:`frustum_indicators`
 uses the crush model's exact fold works (no sampling error) and its capped instantaneous force for
-the peak (the model force is singular where each later fold starts, spec §2.1/§10, so the peak is
-the squash load ``2π R_b t0 r σ_y + σ_f π(R_b+R_f)²/4`` of the largest fold reached).
+the peak (the model force is singular where each later fold starts, docs/frustum.md §2.1/§10, so the
+peak is the squash load ``2π R_b t0 r σ_y + σ_f π(R_b+R_f)²/4`` of the largest fold reached).
 
-Under spec A7 (full flattening, no wall thickness) the model has no densification: ``d_max`` is the
-crush of the folds that are *complete* within the length ``L`` (the remaining length is too short
-for another full fold).
+With full flattening and no wall thickness (docs/frustum.md §12) the model has no densification:
+``d_max`` is the crush of the folds that are *complete* within the length ``L`` (the remaining
+length is too short for another full fold).
 """
 
 from __future__ import annotations

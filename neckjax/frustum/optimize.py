@@ -1,10 +1,11 @@
 """Minimisation of the mean crushing force over the folding parameter m and fold length h.
 
 ``(m*, h2*) = argmin_{m, h2} F̄_shell(m, h2) + F̄_inter(m, h2)`` (eqs 7.25-7.27; ``F̄_foam`` only if
-``CrushOptions.include_foam_in_opt``, spec A9). The bounds ``m ∈ m_bounds`` and
+``CrushOptions.include_foam_in_opt``, docs/frustum.md §12). The bounds ``m ∈ m_bounds`` and
 ``h2/h0 ∈ h_bounds`` are imposed by smooth bijections, ``m = m_lo + (m_hi - m_lo) σ(q1)`` and
 ``log(h2/h0) = log h_lo + (log h_hi - log h_lo) σ(q2)``; BFGS (:class:`optimistix.BFGS`) starts
-from the best point of a coarse grid (spec §5: ``m ∈ [0.05, 0.95]``, ``h2/h0 ∈ [0.3, 4]``).
+from the best point of a coarse grid (docs/frustum.md §5: ``m ∈ [0.05, 0.95]``, ``h2/h0 ∈ [0.3,
+4]``).
 
 The optimum is differentiated implicitly (:class:`optimistix.ImplicitAdjoint`, i.e. the implicit
 function theorem on ``∇_q cost = 0``), so ``dF̄*/d(t0, α, R, σ_y, σ_f, c_f)`` and

@@ -8,7 +8,7 @@ Reference: F. Yang, M. Wang, M.T.Z. Hassan, S.A. Meguid, A.M.S. Hamouda, *Effect
 friction and fold penetration on the progressive collapse of foam-filled frustum using kinematically
 admissible model*, Int. J. Crashworthiness 23 (2018) 581-592, doi:10.1080/13588265.2017.1359462;
 reproduced as chapter 7 of the thesis (``shared/seed/000_97763b5cde05825a.txt``). Every expression
-is taken from the working specification ``shared/spec/frustum.md``.
+is taken from the working specification ``docs/frustum.md``.
 """
 
 from __future__ import annotations
@@ -91,7 +91,7 @@ class FrustumDesign(eqx.Module):
         sigma_foam: plateau stress of the foam core, also the shell-foam contact pressure ``p``;
             ``0`` gives the empty frustum [Pa].
         c_f: Coulomb friction coefficient between shell and foam [-].
-        r: ratio of compressive to tensile flow stress of the shell (spec A2: 1) [-].
+        r: ratio of compressive to tensile flow stress of the shell (docs/frustum.md §12: 1) [-].
         rho_shell: density of the shell material (Table 7.2: 2700) [kg/m³].
         rho_foam: density of the foam core (Table 7.2: 270) [kg/m³].
 
@@ -219,31 +219,33 @@ class CrushOptions(eqx.Module):
     """Modelling choices ([A] assumptions of the spec) and numerical settings. All static.
 
     Attributes:
-        hinge: fully plastic hinge moment per unit length ``M_p`` (spec A1, §11.1):
+        hinge: fully plastic hinge moment per unit length ``M_p`` (docs/frustum.md §11.1, §12):
             ``"von_mises"`` (default) ``σ t²/(2√3)``; ``"tresca"`` ``σ t²/4``;
             ``"printed"`` ``π σ t²/(2√3)`` as eq 7.13 is printed (not physical).
         hinge_r: scale ``M_p`` by ``2r/(1+r)`` (consistent hinge for ``r != 1``); default off,
             the thesis uses ``σ_yt`` only.
         clip: penetration (and friction) only where the shell moves into the foam,
-            ``n·du >= 0`` (spec A6, "positive work"); default ``False`` = signed work as printed.
+            ``n·du >= 0`` (docs/frustum.md §12, "positive work"); default ``False`` = signed work as
+            printed.
         ab_sub: include limb 1's segment a-b in the interaction integrals of later folds, as
-            eq 7.32 is printed (spec A5); default ``False`` (kinematically consistent).
+            eq 7.32 is printed (docs/frustum.md §12); default ``False`` (kinematically consistent).
         update_L: use the revised interaction lengths ``L1*, L2*`` (eqs 7.28-7.29); ``False``
             gives the previous model [24].
-        include_foam_in_opt: include ``F_foam`` in the (m, h) cost (spec A9); default ``False``
-            as eqs 7.26-7.27.
-        reoptimise: re-optimise (m, h) in every fold (spec A13, default) or keep the fold-1
-            optimum for all folds.
-        last_fold: ``"full"`` (default, spec §6): every fold that starts within the stroke is
-            formed completely; ``"drop"``: only folds that end within the stroke are listed.
+        include_foam_in_opt: include ``F_foam`` in the (m, h) cost (docs/frustum.md §12); default
+            ``False`` as eqs 7.26-7.27.
+        reoptimise: re-optimise (m, h) in every fold (docs/frustum.md §12, default) or keep the
+            fold-1 optimum for all folds.
+        last_fold: ``"full"`` (default, docs/frustum.md §6): every fold that starts within the
+            stroke is formed completely; ``"drop"``: only folds that end within the stroke are
+            listed.
         n_gauss: Gauss-Legendre nodes in θ1 for the interaction work (64-128 give ~1e-6).
         max_folds: folds computed (fixed for jit/vmap); unused ones are masked out.
         cap_force: cap the *instantaneous* force at the squash load
-            ``2π R_b t0 r σ_y + σ_f π(R_b+R_f)²/4`` for curves and the peak force (spec §10);
-            never applied to mean forces or energies.
+            ``2π R_b t0 r σ_y + σ_f π(R_b+R_f)²/4`` for curves and the peak force
+            (docs/frustum.md §10); never applied to mean forces or energies.
         m_bounds: bounds of the folding parameter m in the minimisation [-].
         h_bounds: bounds of ``h2/h0`` in the minimisation [-].
-        grid: (n_m, n_h) points of the coarse start grid (spec §5: m ∈ [0.05, 0.95],
+        grid: (n_m, n_h) points of the coarse start grid (docs/frustum.md §5: m ∈ [0.05, 0.95],
             ``h2/h0`` ∈ [0.3, 4]).
         rtol, atol, max_steps: BFGS settings of :func:`optimistix.minimise`.
     """

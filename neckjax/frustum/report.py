@@ -105,7 +105,7 @@ def fig78_data(
     opts: CrushOptions = _DEFAULT,
 ) -> dict[str, dict[str, np.ndarray]]:
     """Fig 7.8: ``(F̄_shell + F̄_inter)/N`` and ``h2*/h0`` versus m (h optimised at each m) for
-    each friction coefficient and the empty shell; fold 1 by default (spec A9)."""
+    each friction coefficient and the empty shell; fold 1 by default (docs/frustum.md §12)."""
     ms = np.linspace(0.05, 0.95, 37) if ms is None else np.asarray(ms, dtype=float)
     cases = friction_cases(design, frictions)
     p = _profiles(stack(list(cases.values())), jnp.asarray(ms), jnp.asarray(a1, dtype=float), opts)

@@ -11,7 +11,7 @@
 Both are SAFER HBM semicolon CSVs (see :mod:`neckjax.io.safer`) with x = moment [N·m] and
 y = rotation [deg] per pair. :class:`MomentAngle` holds moment [N·m] and angle [rad];
 :meth:`MomentAngle.to_model` turns a flexion-positive table into the model's convention (+ extension,
-``M(φ)`` with the sign of φ, spec ``mbd.md`` §1).
+``M(φ)`` with the sign of φ, ``docs/model.md`` §1).
 """
 
 from __future__ import annotations

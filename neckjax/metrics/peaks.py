@@ -1,7 +1,7 @@
 """Peak values of a :class:`~neckjax.simulation.simulate.Response` as the thesis reports them.
 
 The thesis tables give peak head displacements and rotation over the **primary excursion**: from
-t = 0 to the first sign change of the head rotation after it has exceeded 2° (spec ``mbd.md`` §5);
+t = 0 to the first sign change of the head rotation after it has exceeded 2° (``docs/model.md`` §5);
 rear runs rebound into flexion after ~190 ms and the rebound is not part of the reported peak.
 """
 

@@ -1,6 +1,6 @@
 """Equations of motion of the planar 8-link head-neck model (1-DOF and 2-DOF per joint).
 
-Closed-form Lagrange equations (spec ``mbd.md`` §2, thesis App. 3.1/3.2 with typos D7-D18 fixed):
+Closed-form Lagrange equations (``docs/model.md`` §2, thesis App. 3.1/3.2 with typos D7-D18 fixed):
 
     A(Θ, l) q̈ + h(Θ, l, q̇) + Tᵀ τ(φ, φ̇) [+ k_e (l - l0) + c_e l̇] = Q(Θ, a_T1)
 
@@ -11,7 +11,8 @@ Closed-form Lagrange equations (spec ``mbd.md`` §2, thesis App. 3.1/3.2 with ty
   rotation enters as Θ̈ = θ̈ + β̈ and Θ̇ = θ̇ + β̇ in the inertial terms, and through Θ in Q.
 * A_kj = μ_kj l_k l_j cos(Θ_k - Θ_j) + δ_kj I_k, with the tail masses μ_kj = Σ_{i ≥ max(k,j)} m_i.
 * Q_k = μ_k l_k (a_x cos Θ_k + (a_z + g) sin Θ_k): the inertial field -m a_T1 on every point mass,
-  with the *measured* T1 acceleration (spec D8: the thesis' eq 3.20 sign is for the field itself).
+  with the *measured* T1 acceleration (docs/model.md §3, D8: the thesis' eq 3.20 sign is for the
+  field itself).
 * τ = M(φ) + c φ̇ + M_lim(φ, φ̇): total joint moment, + extension.
 
 Energy bookkeeping (frame translating with T1): d/dt (T + V) = P_in - P_diss with
@@ -21,7 +22,7 @@ Both integrals are carried as two quadrature states so that the balance holds to
 
 State vector y (flat): [θ - θ0 (8), s (8, 2-DOF), θ̇ (8), ṡ (8, 2-DOF), E_diss, W_in] with the axial
 extension scaled as s = (l - l0)/L_SCALE (mm), which keeps all components O(1e-3..1) for the error
-control (spec §2.4).
+control (docs/model.md §2.4).
 
 Active muscles (``muscles="reflex"``, :mod:`neckjax.model.muscles`) add their joint moments τ_musc to
 τ, append their states (delay chain, activation, muscle work W_musc) after W_in, put the
@@ -81,7 +82,7 @@ def mass_matrix(Theta, l, params: NeckParams, model: str):
 
 
 def velocity_terms(Theta, l, Theta_dot, l_dot, params: NeckParams, model: str):
-    """Centripetal/Coriolis terms h = B q̇^[2] (spec §2.1/2.2)."""
+    """Centripetal/Coriolis terms h = B q̇^[2] (docs/model.md §2.1/§2.2)."""
     mu = tail_masses(params.mass)[_MAXIDX]
     d = Theta[:, None] - Theta[None, :]
     C, S = jnp.cos(d), jnp.sin(d)
@@ -256,7 +257,7 @@ class HeadNeck(eqx.Module):
         With M_c = μ∘cos(Θ_k−Θ_j), M_s = μ∘sin(Θ_k−Θ_j) and u fixed, ∂(M_c u)/∂Θ = −diag(M_s u) +
         M_s diag(u) and ∂(M_s u)/∂Θ = diag(M_c u) − M_c diag(u); every term of the residual
         ρ = Q − h − A q̈ (at fixed q̈) is of the form diag(l)^{0,1} M_{c,s} (l^{0,1} ∘ u), so its
-        Jacobian with respect to Θ, l, Θ̇, l̇ is a handful of 8×8 products (spec ``mbd.md`` §2). The
+        Jacobian with respect to Θ, l, Θ̇, l̇ is a handful of 8×8 products (docs/model.md §2). The
         joint moments are element-wise in (φ, φ̇), so ∂(Tᵀτ)/∂Δθ = Tᵀ diag(∂τ/∂φ) T (tridiagonal)
         with the diagonal from one forward-mode pass. ∂f/∂t enters through the pulse (ȧ, and β̇,
         β̈, β⃛ of the T1 rotation). About 8× cheaper than forward mode over all states at 2-DOF.

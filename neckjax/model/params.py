@@ -9,7 +9,7 @@ index 7 the C0-C1 joint and the C0 -> head CG link. Link *i* carries its point m
 
 Stiffness coefficients are stored as **positive magnitudes** in Camacho's units: ``A`` in N·m and
 ``B`` in 1/deg (thesis Table 3.3 prints extension coefficients negative and labels ``A`` "N·m/°": both
-are fixed here, see ``docs/model.md`` and spec D5/D6). The restoring moment is
+are fixed here, see ``docs/model.md`` §3, D5/D6). The restoring moment is
 ``M(φ) = +A_ext (e^{B_ext φ°} - 1)`` for extension (φ > 0) and ``-A_flex (e^{B_flex |φ°|} - 1)`` for
 flexion.
 
@@ -241,7 +241,7 @@ _A_FLEX = _joints("A_flex")
 _B_FLEX = _joints("B_flex")
 _A_EXT = _joints("A_ext")
 _B_EXT = _joints("B_ext")
-# Table 4.3 lateral: printed "x10^3 N·m/°"; must be x10^-3 N·m (spec D22).
+# Table 4.3 lateral: printed "x10^3 N·m/°"; must be x10^-3 N·m (docs/model.md §3, D22).
 _A_LAT = _joints("A_lat") * 1e-3
 _B_LAT = _joints("B_lat")
 # Table 3.4 axial stiffness [1e5 N/m], rows C0-C1 ... C7-T1.
@@ -250,13 +250,13 @@ _K_AXIAL = _joints("k_axial") * 1e5
 _LIM_FLEX = _joints("lim_flex")
 _LIM_EXT = _joints("lim_ext")
 _LIM_LAT = _joints("lim_lat")
-# Table 4.1 frontal lengths, shifted by one row in print (spec D21): the corrected column.
+# Table 4.1 frontal lengths, printed one row shifted (docs/model.md §3, D21): the corrected column.
 _FRONT_LENGTH_MM = _links("front_length")
 
 C_ROT_DEFAULT = float(_T["defaults"]["c_rot"])  # [N m s/rad] thesis §3.2.1 (de Jager)
 C_AXIAL_DEFAULT = float(_T["defaults"]["c_axial"])  # [N s/m] thesis §3.2.2
-K_LIM_DEFAULT = float(_T["defaults"]["k_lim"])  # [N m/rad] spec §4
-DELTA_LIM_DEFAULT = _T["defaults"]["delta_lim_deg"] * DEG  # [rad] spec §4
+K_LIM_DEFAULT = float(_T["defaults"]["k_lim"])  # [N m/rad] docs/model.md §4
+DELTA_LIM_DEFAULT = _T["defaults"]["delta_lim_deg"] * DEG  # [rad] docs/model.md §4
 
 
 def _common(**kw) -> NeckParams:

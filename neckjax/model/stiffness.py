@@ -11,7 +11,8 @@ flexion magnitudes for φ < 0:
 * ``thesis`` (appendix "D q"):  M = sgn(φ) a u e^u,          V = a/(b s) ((u - 1) e^u + 1)
 
 with s = 180/π deg/rad. The thesis' eq 3.9 / App. D give the second (tangent stiffness × angle,
-spec D4/D11); it overestimates the moment by u e^u/(e^u - 1) and is kept to reproduce the thesis.
+docs/model.md §3, D4/D11); it overestimates the moment by u e^u/(e^u - 1) and is kept to reproduce
+the thesis.
 
 Exponentials are capped at u = 80 with a C¹ linear continuation so that trial Newton steps never
 produce inf; physically the cap never binds (e^80 A ≈ 1e33 N·m).
@@ -67,7 +68,7 @@ def elastic_potential(phi, params, law: str):
     raise ValueError(f"unknown stiffness law {law!r}; expected one of {LAWS}")
 
 
-# ---- rotational limits (spec §4) ---------------------------------------------------------------
+# ---- rotational limits (docs/model.md §4) -------------------------------------------------------
 def _penalty(x, delta):
     """One-sided C² ramp P(x): 0 for x ≤ 0, δ(u³ - u⁴/2) on (0, δ], x - δ/2 beyond; u = x/δ."""
     u = jnp.clip(x / delta, 0.0, 1.0)

@@ -7,7 +7,7 @@ samples); the rotation is a natural cubic spline, so that β, β̇ and β̈ are 
 
 Built-in cases (:func:`builtin`) are **reconstructions** from the thesis text: the thesis drove the
 model with FE-derived T1 pulses (ch. 3/4) and a measured sled pulse (ch. 5) that are not published,
-so simple half-sines with the stated peak, duration or Δv are used (spec ``mbd.md`` §5).
+so simple half-sines with the stated peak, duration or Δv are used (``docs/model.md`` §5).
 """
 
 from __future__ import annotations

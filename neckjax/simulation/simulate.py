@@ -160,7 +160,8 @@ def simulate(
     - ``pulse``: :class:`~neckjax.simulation.pulse.Pulse`, the measured T1 acceleration (and rotation).
     - ``model``: ``"1dof"`` (rotation per joint, 8 coordinates) or ``"2dof"`` (+ axial, 16).
     - ``law``: ``"camacho"`` (true moment A(e^{Bψ}-1)) or ``"thesis"`` (k(φ)·φ as the thesis' appendix).
-    - ``limits``: ``"smooth"`` (C² penalty, docs/model.md §4), ``"stop"`` (stiff linear stop), ``"none"``.
+    - ``limits``: ``"smooth"`` (C² penalty, docs/model.md §4), ``"stop"`` (stiff linear stop),
+      ``"none"``.
     - ``gravity``: add g = 9.80665 m/s² (the thesis has none; the rest posture is then not static).
     - ``t_end`` [s]: end time (default: last pulse sample); ``ts``: save times [s] (default
       ``n_save`` equally spaced from ``t0`` to ``t_end``).
