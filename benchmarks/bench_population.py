@@ -90,7 +90,7 @@ def _throughput(args, cfg):
 
     so, m = cfg["solver"], cfg["model"]
     members = pop.sample(cfg)
-    runner = pop._Runner(cfg)
+    runner = pop.ChunkRunner(cfg)
     chunks = pop.chunk_members(cfg, members)
 
     t0 = time.perf_counter()
@@ -174,12 +174,12 @@ def _tolerance_study(cfg, rtols, n, ref_rtol=1e-10, solver=None):
     members = pop.sample(cfg)
     idx = np.arange(n) * max(1, cfg.study.n // n)
     m = cfg.model
-    params = pop.member_params(pop._nominal(cfg), members, cfg, idx)
+    params = pop.member_params(pop.nominal_params(cfg), members, cfg, idx)
     pulses = pop.member_pulses(members, cfg, idx)
     crits = ("NIC", "Nij", "Nkm", "IVNIC")
 
     def solve(rtol, max_steps):
-        fn = pop._compiled_chunk_fn(m.model, m.law, m.limits, float(m.t_end), int(m.n_save),
+        fn = pop.compiled_chunk_fn(m.model, m.law, m.limits, float(m.t_end), int(m.n_save),
                                     float(rtol), float(rtol * ratio), int(max_steps), None,
                                     solver)  # fmt: skip
         t0 = time.perf_counter()

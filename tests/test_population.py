@@ -13,6 +13,7 @@ import pytest
 
 import neckjax as nj
 from neckjax.studies import population as pop
+from neckjax.studies.population import batch
 from neckjax.cli.main import main
 
 # Tiny and short: 4 members in 2 chunks, 50 ms with 20-40 ms pulses (one compile for the file).
@@ -127,10 +128,10 @@ def test_failed_members_are_retried_then_marked_never_abort(monkeypatch):
 
         return fn
 
-    monkeypatch.setattr(pop, "_chunk_fn", fake_chunk_fn)
+    monkeypatch.setattr(batch, "chunk_fn", fake_chunk_fn)
     members = pop.sample(cfg)
     members["mass"] = np.array([70.0, 80.0, 90.0, 100.0, 60.0])  # head 4.22, 4.82, 5.42, 6.03 kg
-    runner = pop._Runner(cfg)
+    runner = pop.ChunkRunner(cfg)
     res = runner.run_chunk(members, np.arange(4))
     assert list(res["status"]) == ["ok", "retried", "retried", "failed"]
     head = 4.7 * members["mass"][:4] / 78.0
@@ -162,7 +163,7 @@ def test_full_run_results(full_run):
     np.testing.assert_array_equal(df["stature"], m["stature"])
     np.testing.assert_array_equal(df["damping_factor_7"], m["damping_factor"][:, 7])
     # NIC of member 0 equals a direct, unbatched simulate of the same occupant and pulse
-    p0 = pop.member_params(pop._nominal(cfg), m, cfg, [0])
+    p0 = pop.member_params(pop.nominal_params(cfg), m, cfg, [0])
     import jax
 
     from neckjax.metrics import injury
@@ -216,6 +217,8 @@ def test_cli_population_writes_results_and_summary(full_run, tmp_path, capsys):
         name = f"chunk_{k:05d}.parquet"
         pd.testing.assert_frame_equal(pd.read_parquet(out / "chunks" / name),
                                       pd.read_parquet(full_run[1] / "chunks" / name), check_exact=True)
+        # the files themselves, byte for byte
+        assert (out / "chunks" / name).read_bytes() == (full_run[1] / "chunks" / name).read_bytes()
     assert not list((out / "chunks").glob(".*.tmp"))
     summary = json.loads((out / "summary.json").read_text())
     assert summary["members"] == 4 and summary["n_failed"] == 0
@@ -291,7 +294,7 @@ def test_progress_bar_on_a_terminal_only():
 
     log, tty = io.StringIO(), Tty()
     for stream in (log, tty):
-        bar = pop._Progress(3, 1, "serial", True, stream=stream)
+        bar = pop.Progress(3, 1, "serial", True, stream=stream)
         bar.update(1, 50)
         bar.update(2, 50)
         bar.close()
@@ -300,7 +303,7 @@ def test_progress_bar_on_a_terminal_only():
     ] and len(log.getvalue().splitlines()) == 2 and "3/3 chunks" in log.getvalue()
     assert "chunk 2 done" not in tty.getvalue() and "3/3" in tty.getvalue()  # tqdm's bar instead
     quiet = io.StringIO()
-    bar = pop._Progress(3, 0, "serial", False, stream=quiet)
+    bar = pop.Progress(3, 0, "serial", False, stream=quiet)
     bar.update(0, 50)
     assert quiet.getvalue() == ""
 
@@ -350,17 +353,17 @@ def test_solver_name_reaches_simulate(monkeypatch):
     monkeypatch.setattr(neckjax.simulation.simulate, "simulate", fake_simulate)
     cfg = pop.validate_config(TINY)
     m = pop.sample(cfg)
-    params = pop.member_params(pop._nominal(cfg), m, cfg, [0, 1])
+    params = pop.member_params(pop.nominal_params(cfg), m, cfg, [0, 1])
     pulses = pop.member_pulses(m, cfg, [0, 1])
     for name in ("rodas5p", None):
-        fn = pop._compiled_chunk_fn.__wrapped__("1dof", "camacho", "smooth", 0.05, 26, 1e-6, 1e-8,
+        fn = pop.compiled_chunk_fn.__wrapped__("1dof", "camacho", "smooth", 0.05, 26, 1e-6, 1e-8,
                                                 100, None, name)  # fmt: skip
         with pytest.raises(Traced):
             fn(params, pulses)
         assert seen[-1].get("solver", "not passed") == (name or "not passed")
     calls = []
-    monkeypatch.setattr(pop, "_compiled_chunk_fn", lambda *a: calls.append(a))
-    pop._Runner(cfg.replace(solver={"solver": "rodas5p"}))
+    monkeypatch.setattr(batch, "compiled_chunk_fn", lambda *a: calls.append(a))
+    pop.ChunkRunner(cfg.replace(solver={"solver": "rodas5p"}))
     assert [c[-1] for c in calls] == ["rodas5p", "rodas5p"]  # first pass and retry
     del jax
 
@@ -385,7 +388,7 @@ def test_chunks_group_similar_delta_v_and_cover_every_member_once():
     for a, b in zip(by_cost, by_cost[1:]):
         assert cost[a].max() <= cost[b].min()
     assert pop.validate_config({}).study.group_by == "cost"  # the default
-    assert pop._submission_order([0, 3, 1, 4]) == [4, 3, 1, 0]  # most expensive first
+    assert pop.submission_order([0, 3, 1, 4]) == [4, 3, 1, 0]  # most expensive first
     plain = pop.chunk_members(pop.override(cfg, study={"group_by": "none"}), m)
     np.testing.assert_array_equal(plain[1], np.arange(5, 10))
     with pytest.raises(ValueError, match="group_by"):

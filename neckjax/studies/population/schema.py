@@ -1,0 +1,379 @@
+"""Population study configuration: defaults, the typed :class:`PopulationConfig` and its validation.
+
+A study file has the sections ``study``, ``model``, ``occupant`` (with ``[occupant.male]`` and
+``[occupant.female]``), ``variability``, ``crash`` and ``solver`` (``studies/rear_population.toml``
+documents every key). :func:`validate_config` merges a parsed TOML table over :data:`DEFAULTS` and
+checks every key once; errors name the file and the key, and give the expected unit. The resolved
+configuration is frozen; :func:`config_hash` identifies it (with the nominal parameter values) in a
+run directory's ``config.json``. ``solver.solver`` (optional) names the ODE solver passed to
+``simulate(solver=NAME)``; without it ``simulate`` uses its default.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+#: Defaults and the complete set of known keys (anything else is an error). The sex tables are
+#: ``[occupant.male]`` / ``[occupant.female]`` in the TOML file and top-level ``male`` / ``female``
+#: in the resolved dictionary (:meth:`PopulationConfig.to_dict`, ``config.json``).
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "study": {"name": "population", "seed": 0, "n": 100, "chunk_size": 25, "group_by": "cost"},
+    "model": {
+        "nominal": "sagittal", "model": "1dof", "law": "camacho", "limits": "smooth",
+        "t_end": 0.3, "n_save": 151,
+    },  # fmt: skip
+    "occupant": {
+        "female_fraction": 0.5, "reference_stature": 1.75, "reference_mass": 78.0,
+    },  # fmt: skip
+    "male": {
+        "stature_mean": 1.754, "stature_sd": 0.076, "stature_range": [1.50, 2.05],
+        "mass_mean": 90.6, "mass_sd": 19.0, "mass_range": [45.0, 160.0],
+    },  # fmt: skip
+    "female": {
+        "stature_mean": 1.617, "stature_sd": 0.070, "stature_range": [1.40, 1.90],
+        "mass_mean": 77.5, "mass_sd": 19.0, "mass_range": [38.0, 150.0],
+    },  # fmt: skip
+    "variability": {"stiffness_log_sd": 0.2, "damping_log_sd": 0.3},
+    "crash": {
+        "delta_v_mean": 4.0, "delta_v_sd": 1.0, "delta_v_range": [1.0, 8.0],
+        "duration_mean": 0.100, "duration_sd": 0.015, "duration_range": [0.06, 0.15],
+        "rear_fraction": 1.0,
+    },  # fmt: skip
+    "solver": {
+        "solver": None, "rtol": 1e-5, "atol": 1e-7, "max_steps": 16384,
+        "retry_rtol_factor": 0.1, "retry_max_steps": 65536,
+    },  # fmt: skip
+}
+_TOP = ("study", "model", "occupant", "variability", "crash", "solver")
+_SEX_SECTIONS = ("male", "female")  # nested under [occupant]
+#: Chunk assignment: in member order, sorted by Δv, or sorted by the predicted solver cost
+#: (:func:`predicted_cost`). A vmapped adaptive solve runs as many steps as its slowest member, so
+#: members of similar cost should share a chunk.
+GROUP_BY = ("none", "delta_v", "cost")
+#: Default tolerances (rtol 1e-5, atol 1e-7): on members spread over ``studies/rear_population.toml``
+#: NIC, Nij, Nkm and IV-NIC stay within 6e-6 relative of an rtol 1e-9 reference with Kvaerno5 and
+#: with Rodas5P (at rtol 1e-4: 6e-6 and 2.3e-4; at 1e-3: 1.7e-4 and 1.2e-3), a wide margin on the
+#: 1e-3 target (``benchmarks/results/population.md``).
+#: Plausible bounds for an adult occupant (reject configurations outside them).
+MASS_BOUNDS = (30.0, 250.0)  # [kg]
+STATURE_BOUNDS = (1.20, 2.30)  # [m]
+
+
+@dataclasses.dataclass(frozen=True)
+class SexConfig:
+    """Stature [m] and body mass [kg] of one sex: truncated normals (mean, sd, [min, max])."""
+
+    stature_mean: float
+    stature_sd: float
+    stature_range: tuple[float, float]
+    mass_mean: float
+    mass_sd: float
+    mass_range: tuple[float, float]
+
+
+@dataclasses.dataclass(frozen=True)
+class StudyConfig:
+    name: str
+    seed: int
+    n: int  #: members
+    chunk_size: int  #: members per vmapped solve and per Parquet file
+    group_by: str  #: one of :data:`GROUP_BY`
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelConfig:
+    nominal: str  #: "sagittal", "frontal" or a parameter JSON written by neckjax
+    model: str  #: "1dof" | "2dof"
+    law: str  #: "camacho" | "thesis"
+    limits: str  #: "smooth" | "stop" | "none"
+    t_end: float  #: [s]
+    n_save: int  #: save points over [0, t_end]
+
+
+@dataclasses.dataclass(frozen=True)
+class OccupantConfig:
+    female_fraction: float  #: P(female)
+    reference_stature: float  #: [m] size the nominal set represents
+    reference_mass: float  #: [kg]
+    male: SexConfig
+    female: SexConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class VariabilityConfig:
+    stiffness_log_sd: float  #: log-sd of the per-joint factor on Camacho A (median 1)
+    damping_log_sd: float  #: log-sd of the per-joint factor on the dampings (median 1)
+
+
+@dataclasses.dataclass(frozen=True)
+class CrashConfig:
+    delta_v_mean: float  #: [m/s]
+    delta_v_sd: float
+    delta_v_range: tuple[float, float]
+    duration_mean: float  #: [s] half-sine duration
+    duration_sd: float
+    duration_range: tuple[float, float]
+    rear_fraction: float  #: P(rear); the rest are frontal
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverConfig:
+    solver: str | None  #: ``simulate(solver=...)`` by name; None: simulate's default
+    rtol: float
+    atol: float
+    max_steps: int
+    retry_rtol_factor: float  #: failed members are rerun at rtol, atol x this ...
+    retry_max_steps: int  #: ... with this step budget
+
+
+@dataclasses.dataclass(frozen=True)
+class PopulationConfig:
+    """A validated population study (see ``studies/rear_population.toml``); build it with
+    :func:`load_config` or :func:`validate_config`. Frozen: derive variants with :meth:`replace`.
+    ``cfg["study"]["n"]`` (the resolved dictionary) still works for older scripts."""
+
+    study: StudyConfig
+    model: ModelConfig
+    occupant: OccupantConfig
+    variability: VariabilityConfig
+    crash: CrashConfig
+    solver: SolverConfig
+    source: str = "config"  #: the file (or "config") errors name
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved dictionary (the layout of :data:`DEFAULTS`, written to ``config.json``).
+        ``solver.solver`` is left out while it is None, so run directories made before the key
+        existed keep their configuration hash."""
+        d = {sec: dataclasses.asdict(getattr(self, sec)) for sec in _TOP}
+        for sex in _SEX_SECTIONS:
+            d[sex] = d["occupant"].pop(sex)
+        for sec in d.values():
+            for k, v in sec.items():
+                if isinstance(v, tuple):
+                    sec[k] = list(v)
+        if d["solver"]["solver"] is None:
+            del d["solver"]["solver"]
+        return d
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.to_dict()[section]
+
+    def replace(self, source: str | None = None, **sections) -> PopulationConfig:
+        """A validated copy with ``sections`` (e.g. ``study={"n": 8}``,
+        ``occupant={"female": {"mass_sd": 5.0}}``) merged in."""
+        return override(self, self.source if source is None else source, **sections)
+
+    @property
+    def hash(self) -> str:
+        return config_hash(self)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _number(src: str, key: str, v, unit: str, *, lo=None, hi=None, lo_open=False, integer=False):
+    """``v`` as float (int if ``integer``) or a ``ValueError`` naming ``src`` and ``key``."""
+    what = "an integer" if integer else "a finite number"
+    if not _is_number(v) or (integer and not isinstance(v, int)):
+        raise ValueError(f"{src}: {key} must be {what} [{unit}], got {v!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"{src}: {key} must be {'>' if lo_open else '>='} {lo} [{unit}], got {v!r}")
+    if hi is not None and v > hi:
+        raise ValueError(f"{src}: {key} must be <= {hi} [{unit}], got {v!r}")
+    return int(v) if integer else float(v)
+
+
+def _range(src: str, key: str, rng, lo_ok: float, hi_ok: float, unit: str) -> tuple[float, float]:
+    if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_number, rng))):
+        raise ValueError(f"{src}: {key} must be a [min, max] pair [{unit}], got {rng!r}")
+    lo, hi = float(rng[0]), float(rng[1])
+    if not lo < hi:
+        raise ValueError(f"{src}: {key} must have min < max [{unit}], got {rng!r}")
+    if lo < lo_ok or hi > hi_ok:
+        raise ValueError(f"{src}: {key} = {rng!r} [{unit}] is outside the plausible {lo_ok}..{hi_ok}")
+    return lo, hi
+
+
+def _normal(src: str, where: str, sec: dict, name: str, lo_ok: float, hi_ok: float, unit: str):
+    """(mean, sd, range) of a truncated normal ``name`` in table ``where``."""
+    sd = sec[f"{name}_sd"]
+    if not (_is_number(sd) and sd >= 0):
+        raise ValueError(f"{src}: {where}.{name}_sd must be a finite number >= 0 [{unit}], got {sd!r}")
+    rng = _range(src, f"{where}.{name}_range", sec[f"{name}_range"], lo_ok, hi_ok, unit)
+    mean = sec[f"{name}_mean"]
+    if not (_is_number(mean) and rng[0] <= mean <= rng[1]):
+        raise ValueError(f"{src}: {where}.{name}_mean = {mean!r} [{unit}] is outside "
+                         f"{where}.{name}_range {list(rng)}")  # fmt: skip
+    return {f"{name}_mean": float(mean), f"{name}_sd": float(sd), f"{name}_range": rng}
+
+
+def _choice(src: str, key: str, v, allowed) -> str:
+    if v not in allowed:
+        raise ValueError(f"{src}: {key} must be one of {list(allowed)}, got {v!r}")
+    return v
+
+
+def _solver_names():
+    """Solver names ``simulate`` accepts, when the installed neckjax publishes them (else None)."""
+    try:
+        from neckjax.solvers.choice import SOLVERS
+    except ImportError:  # a neckjax without named solvers: simulate checks the name itself
+        return None
+    return tuple(SOLVERS)
+
+
+def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "config") -> PopulationConfig:
+    """Merge ``raw`` (parsed TOML) over :data:`DEFAULTS` and check every key; returns a
+    :class:`PopulationConfig`. A ``ValueError`` names ``source`` and the key for unknown keys, wrong
+    types, negative spreads and impossible ranges."""
+    if isinstance(raw, PopulationConfig):
+        return raw
+    src = source
+    if not isinstance(raw, dict):
+        raise ValueError(f"{src}: expected a table of sections")
+    unknown = sorted(set(raw) - set(_TOP))
+    if unknown:
+        raise ValueError(f"{src}: unknown section(s) {unknown}; expected {list(_TOP)}")
+    cfg = copy.deepcopy(DEFAULTS)
+    for sec, values in raw.items():
+        if not isinstance(values, dict):
+            raise ValueError(f"{src}: [{sec}] must be a table")
+        for key, v in values.items():
+            if sec == "occupant" and key in _SEX_SECTIONS:
+                if not isinstance(v, dict):
+                    raise ValueError(f"{src}: [occupant.{key}] must be a table")
+                bad = sorted(set(v) - set(DEFAULTS[key]))
+                if bad:
+                    raise ValueError(f"{src}: unknown key(s) in [occupant.{key}]: {bad}; expected "
+                                     f"{sorted(DEFAULTS[key])}")  # fmt: skip
+                cfg[key].update(v)
+                continue
+            if key not in DEFAULTS[sec]:
+                raise ValueError(
+                    f"{src}: unknown key '{key}' in [{sec}]; expected one of {sorted(DEFAULTS[sec])}"
+                )
+            cfg[sec][key] = v
+
+    st = cfg["study"]
+    if not isinstance(st["name"], str) or not st["name"]:
+        raise ValueError(f"{src}: study.name must be a non-empty string, got {st['name']!r}")
+    for key in ("seed", "n", "chunk_size"):
+        if not isinstance(st[key], int) or isinstance(st[key], bool):
+            raise ValueError(f"{src}: study.{key} must be an integer, got {st[key]!r}")
+    if st["n"] < 1 or st["chunk_size"] < 1 or st["seed"] < 0:
+        raise ValueError(f"{src}: study.n and study.chunk_size must be >= 1 and study.seed >= 0")
+    study = StudyConfig(st["name"], st["seed"], st["n"], st["chunk_size"],
+                        _choice(src, "study.group_by", st["group_by"], GROUP_BY))  # fmt: skip
+
+    m = cfg["model"]
+    if not isinstance(m["nominal"], str) or not m["nominal"]:
+        raise ValueError(f"{src}: model.nominal must be 'sagittal', 'frontal' or a parameter JSON "
+                         f"path, got {m['nominal']!r}")  # fmt: skip
+    t_end = _number(src, "model.t_end", m["t_end"], "s", lo=0, lo_open=True, hi=2.0)
+    n_save = _number(src, "model.n_save", m["n_save"], "-", lo=2, integer=True)
+    model = ModelConfig(m["nominal"], _choice(src, "model.model", m["model"], ("1dof", "2dof")),
+                        _choice(src, "model.law", m["law"], ("camacho", "thesis")),
+                        _choice(src, "model.limits", m["limits"], ("smooth", "stop", "none")),
+                        t_end, n_save)  # fmt: skip
+
+    o = cfg["occupant"]
+    sexes = {}
+    for sex in _SEX_SECTIONS:
+        where = f"occupant.{sex}"
+        sexes[sex] = SexConfig(**_normal(src, where, cfg[sex], "stature", *STATURE_BOUNDS, "m"),
+                               **_normal(src, where, cfg[sex], "mass", *MASS_BOUNDS, "kg"))  # fmt: skip
+    occupant = OccupantConfig(
+        _number(src, "occupant.female_fraction", o["female_fraction"], "-", lo=0, hi=1),
+        _number(src, "occupant.reference_stature", o["reference_stature"], "m", lo=STATURE_BOUNDS[0],
+                hi=STATURE_BOUNDS[1]),
+        _number(src, "occupant.reference_mass", o["reference_mass"], "kg", lo=MASS_BOUNDS[0],
+                hi=MASS_BOUNDS[1]),
+        sexes["male"], sexes["female"],
+    )  # fmt: skip
+
+    va = cfg["variability"]
+    variability = VariabilityConfig(*(
+        _number(src, f"variability.{k}", va[k], "log-sd", lo=0, hi=2)
+        for k in ("stiffness_log_sd", "damping_log_sd")))  # fmt: skip
+
+    cr = cfg["crash"]
+    dv = _normal(src, "crash", cr, "delta_v", 0.0, 30.0, "m/s")
+    dur = _normal(src, "crash", cr, "duration", 0.005, 0.5, "s")
+    if dv["delta_v_range"][0] <= 0:
+        raise ValueError(f"{src}: crash.delta_v_range must be > 0 m/s (direction is rear_fraction)")
+    if dur["duration_range"][1] >= t_end:
+        raise ValueError(f"{src}: crash.duration_range max must be below model.t_end = {t_end} s")
+    crash = CrashConfig(**dv, **dur, rear_fraction=_number(src, "crash.rear_fraction",
+                                                           cr["rear_fraction"], "-", lo=0, hi=1))
+
+    so = cfg["solver"]
+    name = so["solver"]
+    if name is not None:
+        if not isinstance(name, str) or not name:
+            raise ValueError(f"{src}: solver.solver must be a solver name such as 'kvaerno5', "
+                             f"got {name!r}")  # fmt: skip
+        names = _solver_names()
+        if names is not None and name not in names:
+            raise ValueError(f"{src}: solver.solver must be one of {list(names)}, got {name!r}")
+    solver = SolverConfig(
+        name,
+        _number(src, "solver.rtol", so["rtol"], "-", lo=0, lo_open=True, hi=0.1),
+        _number(src, "solver.atol", so["atol"], "state units", lo=0, lo_open=True),
+        _number(src, "solver.max_steps", so["max_steps"], "steps", lo=1, integer=True),
+        _number(src, "solver.retry_rtol_factor", so["retry_rtol_factor"], "-", lo=0, lo_open=True),
+        _number(src, "solver.retry_max_steps", so["retry_max_steps"], "steps", lo=1, integer=True),
+    )  # fmt: skip
+    return PopulationConfig(study, model, occupant, variability, crash, solver, source=str(source))
+
+
+def override(cfg: PopulationConfig | dict[str, Any], source: str | None = None,
+             **sections) -> PopulationConfig:  # fmt: skip
+    """A validated copy of ``cfg`` with ``sections`` (e.g. ``study={"n": 8}``) merged in; errors
+    name ``source`` (default: the file ``cfg`` came from)."""
+    if isinstance(cfg, PopulationConfig):
+        source = cfg.source if source is None else source
+        cfg = cfg.to_dict()
+    source = "config" if source is None else source
+    raw = {sec: dict(cfg[sec]) for sec in _TOP}
+    raw["occupant"].update({sex: dict(cfg[sex]) for sex in _SEX_SECTIONS})
+    for sec, values in sections.items():
+        if sec not in raw:
+            raise ValueError(f"{source}: unknown section {sec!r}")
+        for key, v in values.items():
+            if isinstance(v, dict) and isinstance(raw[sec].get(key), dict):
+                raw[sec][key] = {**raw[sec][key], **v}  # [occupant.male] etc.: merge, keep the rest
+            else:
+                raw[sec][key] = v
+    return validate_config(raw, source=source)
+
+
+def load_config(path: str | Path) -> PopulationConfig:
+    """Read and validate a population TOML file (see ``studies/rear_population.toml``)."""
+    from neckjax.core.resources import read_toml
+
+    return validate_config(read_toml(path, "population config"), source=str(path))
+
+
+def nominal_params(cfg: PopulationConfig):
+    """The nominal ``NeckParams`` of the study: a named set (``model.nominal``) or a parameter JSON."""
+    from neckjax.model.params import PARAMETER_SETS, load_params
+
+    name = cfg.model.nominal
+    if name in PARAMETER_SETS:
+        return PARAMETER_SETS[name]()
+    return load_params(name)
+
+
+def config_hash(cfg: PopulationConfig) -> str:
+    """SHA-256 of the resolved configuration (:meth:`PopulationConfig.to_dict`) and the nominal
+    parameter values."""
+    blob = json.dumps({"config": cfg.to_dict(), "nominal": nominal_params(cfg).to_dict()}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
