@@ -1,4 +1,4 @@
-"""Write the measured numbers of README.md and docs/*.md from the files in benchmarks/results/.
+"""Write the measured numbers of README.md, docs/*.md, benchmarks/README.md from benchmarks/results.
 
 Every measured number in the user documentation lives between two markers::
 
@@ -7,9 +7,10 @@ Every measured number in the user documentation lives between two markers::
     <!-- END generated:NAME -->
 
 and is written by the generator ``NAME`` below from a results file (markdown written by the
-benchmark scripts). Nothing between the markers is typed by hand: ``python benchmarks/make_tables.py``
-rewrites every block, ``--check`` only reports the blocks that differ (exit status 1), and
-``tests/test_docs_tables.py`` runs the check, so a retyped or stale number fails the tests.
+benchmark scripts). Nothing between the markers is typed by hand:
+``python benchmarks/make_tables.py`` rewrites every block, ``--check`` only reports the blocks
+that differ (exit status 1), and ``tests/test_docs_tables.py`` runs the check, so a retyped or
+stale number fails the tests.
 
 After re-running a benchmark (which rewrites its results file), run this script and commit both.
 """
@@ -26,14 +27,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
-DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")),
+        ROOT / "benchmarks" / "README.md"]
 
 BLOCK = re.compile(
     r"(<!-- BEGIN generated:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- END generated:(?P=name) -->)",
     re.S)
 
 
-# ---- reading the results files --------------------------------------------------------------------
+# ---- reading the results files -------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Table:
@@ -69,7 +71,8 @@ def read_tables(name: str) -> list[Table]:
         line = lines[i]
         if line.startswith("#"):
             heading = line.lstrip("#").strip()
-        if line.startswith("|") and i + 1 < len(lines) and re.match(r"^\|[\s:|-]+\|$", lines[i + 1]):
+        rule = i + 1 < len(lines) and re.match(r"^\|[\s:|-]+\|$", lines[i + 1])
+        if line.startswith("|") and rule:
             header, rows = _cells(line), []
             i += 2
             while i < len(lines) and lines[i].startswith("|"):
@@ -140,14 +143,15 @@ def _thesis_rows():
 
 
 def thesis_agreement() -> str:
-    """Largest relative difference of the thesis-faithful variant's peaks to the thesis, per case."""
+    """Relative difference of the thesis-faithful variant's peaks to the thesis, per case."""
     rows = []
     for case, model, variant, ours, ref in _thesis_rows():
         if variant != "thesis/stop":
             continue
         d = [100 * (o - r) / r for o, r in zip(ours[:3], ref[:3])]
         rows.append((case, model, *(f"{v:+.1f}" for v in d), f"{ours[3] - ref[3]:+.0f}"))
-    header = ("case", "model", "Δ peak \\|x\\| %", "Δ peak \\|z\\| %", "Δ peak rot %", "Δ t(rot) ms")
+    header = ("case", "model", "Δ peak \\|x\\| %", "Δ peak \\|z\\| %", "Δ peak rot %",
+              "Δ t(rot) ms")
     return (render(header, rows, ["l", "l", "r", "r", "r", "r"]) + "\n"
             + source_line("thesis_tables.md"))
 
@@ -212,7 +216,8 @@ def simulate_accuracy() -> str:
     text = (RESULTS / "simulate.md").read_text(encoding="utf-8")
     refs = re.findall(r"\* (\w+): min head_x = (-?[\d.]+) mm", text)
     if not refs:
-        raise LookupError(f"{RESULTS / 'simulate.md'}: no reference lines '* MODEL: min head_x = ...'")
+        raise LookupError(f"{RESULTS / 'simulate.md'}: no reference lines "
+                          "'* MODEL: min head_x = ...'")
     lines = [f"- rtol {float(rtol):.0e}: every solver within "
              + (f"{w:.5f} mm" if w > 0 else "0.00001 mm (the file's resolution)")
              + " of the reference peak head x" for rtol, w in worst.items()]
