@@ -14,13 +14,7 @@ from neckjax.core import deprecation as _deprecation
 # before anything is compiled: JAX fixes its persistent cache at the first compilation
 _compile_cache.enable()
 
-from importlib.metadata import PackageNotFoundError as _PNF
-from importlib.metadata import version as _version
-
-try:
-    __version__ = _version("neckjax")
-except _PNF:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
+from neckjax.core.version import __version__ as __version__
 
 from neckjax.model.params import NeckParams as NeckParams
 from neckjax.model.params import default_params as default_params

@@ -17,7 +17,7 @@ import pytest
 import neckjax
 from neckjax.fit.config import build_problem, load_config, validate
 from neckjax.fit.objective import DynamicProblem, FitExperiment, forward_jacobian, make_targets
-from neckjax.fit.optimize import OptimizerSettings, _Stepper, run_multistart, start_points
+from neckjax.fit.optimize import OptimizerSettings, Stepper, run_multistart, start_points
 from neckjax.fit.parameters import FreeParameter, ParameterMap
 from neckjax.fit.uncertainty import analyse, profile
 
@@ -252,7 +252,7 @@ def test_covariance_matches_linear_least_squares():
     r = cov_v[0, 1] / math.sqrt(cov_v[0, 0] * cov_v[1, 1])
     assert unc["correlation"][0][1] == pytest.approx(r, rel=1e-8)
     # the fitter finds the same optimum from the nominal start
-    out = _Stepper(prob, OptimizerSettings(max_steps=50, rtol=1e-10, atol=1e-12, ftol=1e-14,
+    out = Stepper(prob, OptimizerSettings(max_steps=50, rtol=1e-10, atol=1e-12, ftol=1e-14,
                                          gtol=1e-12, xtol=1e-12)).run(0, np.zeros(2))
     np.testing.assert_allclose(np.exp(out.z), v_hat, rtol=1e-6)
     pr = profile(prob, np.log(v_hat), "A_flex[all]", se_z=unc["parameters"][0]["se_z"],
@@ -285,7 +285,7 @@ def test_static_jacobian_matches_finite_differences(static_problem):
                                                    ("adam", 300, 2.0), ("lbfgs", 100, 20.0)])
 def test_every_method_reduces_the_static_loss(static_problem, method, steps, factor):
     s = OptimizerSettings(method=method, max_steps=steps, rtol=1e-8, atol=1e-10, learning_rate=0.05)
-    out = _Stepper(static_problem, s).run(0, static_problem.pmap.z0())
+    out = Stepper(static_problem, s).run(0, static_problem.pmap.z0())
     assert math.isfinite(out.loss)
     assert out.loss < out.loss0 / factor, (method, out.loss0, out.loss)
     assert out.history[0] == pytest.approx(out.loss0)
@@ -293,7 +293,7 @@ def test_every_method_reduces_the_static_loss(static_problem, method, steps, fac
 
 def test_static_fit_reaches_the_curves(static_problem):
     s = OptimizerSettings(method="lm", max_steps=200, rtol=1e-8, atol=1e-10)
-    out = _Stepper(static_problem, s).run(0, static_problem.pmap.z0())
+    out = Stepper(static_problem, s).run(0, static_problem.pmap.z0())
     p = static_problem.pmap.params(jnp.asarray(out.z))
     for c in static_problem.curves:
         err = np.asarray(static_problem.model_angle(p, c, jnp.asarray(c.moment))) - c.angle
@@ -310,7 +310,7 @@ def test_multistart_resume_gives_the_uninterrupted_result(static_problem, tmp_pa
 
     ck = tmp_path / "checkpoint.json"
     calls = {"n": 0}
-    real_run = _Stepper.run
+    real_run = Stepper.run
 
     def interrupted(self, k, z0, **kw):
         calls["n"] += 1
@@ -322,16 +322,16 @@ def test_multistart_resume_gives_the_uninterrupted_result(static_problem, tmp_pa
             kw = {**kw, "checkpoint": checkpoint}
         return real_run(self, k, z0, **kw)
 
-    monkeypatch.setattr(_Stepper, "run", interrupted)
+    monkeypatch.setattr(Stepper, "run", interrupted)
     with pytest.raises(KeyboardInterrupt):
         run_multistart(prob, starts, s, checkpoint=ck, fingerprint="abc", progress=False)
     state = json.loads(ck.read_text())
     assert len(state["finished"]) == 1 and state["current"]["start"] == 1
-    monkeypatch.setattr(_Stepper, "run", real_run)
+    monkeypatch.setattr(Stepper, "run", real_run)
     with pytest.raises(ValueError, match="different fit configuration"):
         run_multistart(prob, starts, s, checkpoint=ck, fingerprint="other", progress=False)
     seen = []
-    monkeypatch.setattr(_Stepper, "run", lambda self, k, z0, **kw: seen.append(k) or real_run(
+    monkeypatch.setattr(Stepper, "run", lambda self, k, z0, **kw: seen.append(k) or real_run(
         self, k, z0, **kw))
     res = run_multistart(prob, starts, s, checkpoint=ck, fingerprint="abc", progress=False)
     assert seen == [1, 2]  # the finished start is not recomputed

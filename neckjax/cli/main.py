@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         selected = None
     args = _parser(selected).parse_args(argv)
     if args.version:
-        from neckjax import __version__
+        from neckjax.core.version import __version__
 
         print(__version__)
         return 0

@@ -42,6 +42,7 @@ MOVED: dict[str, str] = {
     "neckjax.population": "neckjax.studies.population",
     "neckjax.sensitivity": "neckjax.studies.sensitivity",
     "neckjax.commands": "neckjax.cli.commands",
+    "neckjax.io._units": "neckjax.io.units",
 }
 
 #: old modules whose name is now a package: package -> the module that holds the old contents

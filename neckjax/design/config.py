@@ -144,8 +144,8 @@ def load_config(path: str | Path) -> DesignConfig:
         ValueError: naming the file, the section and key, and the expected unit, for unknown
             sections or keys, missing required keys, wrong types and non-physical values.
     """
-    import neckjax as nj
     from neckjax.io import read_pulse
+    from neckjax.model.params import load_params, sagittal
     from neckjax.simulation.pulse import CASE_NAMES, builtin
 
     path = Path(path)
@@ -246,12 +246,12 @@ def load_config(path: str | Path) -> DesignConfig:
     if not isinstance(pname, str):
         raise ValueError(f"{path}: [neck].params must be 'sagittal' or a params.json file name")
     if pname == "sagittal":
-        params = nj.sagittal()
+        params = sagittal()
     else:
         pf = (path.parent / pname).resolve()
         if not pf.exists():
             raise FileNotFoundError(f"{path}: [neck].params file not found: {pf}")
-        params = nj.load_params(pf)
+        params = load_params(pf)
     model = nk.get("model", "1dof")
     if model not in ("1dof", "2dof"):
         raise ValueError(f"{path}: [neck].model must be '1dof' or '2dof', got {model!r}")

@@ -130,14 +130,15 @@ def simulate_experiment(exp: Experiment, params=None, *, dt_save: float = 5e-4, 
     to ``simulate`` (``config=RunConfig(...)``, or ``model``, ``law``, ``limits``, ...; unset
     options take the :class:`~neckjax.simulation.config.RunConfig` defaults).
     """
-    import neckjax
+    from neckjax.model.params import default_params
+    from neckjax.simulation.simulate import simulate
 
     if params is None:
-        params = neckjax.default_params(exp.plane)
+        params = default_params(exp.plane)
     t0, t1 = exp.window
     ts = np.arange(int(round((t1 - t0) / dt_save)) + 1) * dt_save + t0
     ts = ts[ts <= t1 + 1e-12]
-    return neckjax.simulate(params, exp.pulse, t_end=float(ts[-1]), ts=ts, **options)
+    return simulate(params, exp.pulse, t_end=float(ts[-1]), ts=ts, **options)
 
 
 def rate(exp: Experiment, response, channels=None) -> dict:

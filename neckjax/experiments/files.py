@@ -66,7 +66,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from neckjax.io import _units
+from neckjax.io import units
 
 if TYPE_CHECKING:
     from neckjax.experiments.corridor import Corridor
@@ -84,11 +84,11 @@ FIELDS = {
     "phi": ("angle", "joint"), "oc_fx": ("force", "head"), "oc_fz": ("force", "head"),
     "oc_my": ("moment", "head"),
 }
-_TABLES = {"time": _units.TIME, "acceleration": _units.ACCEL, "angle": _units.ANGLE,
-           "length": _units.LENGTH, "force": _units.FORCE, "moment": _units.MOMENT}
+_TABLES = {"time": units.TIME, "acceleration": units.ACCEL, "angle": units.ANGLE,
+           "length": units.LENGTH, "force": units.FORCE, "moment": units.MOMENT}
 #: plotted unit -> factor SI -> plotted
 _PLOT = {"deg": 1 / DEG, "rad": 1.0, "mm": 1e3, "m": 1.0, "N m": 1.0, "N": 1.0, "kN": 1e-3,
-         "g": 1 / _units.G0, "m/s^2": 1.0}
+         "g": 1 / units.G0, "m/s^2": 1.0}
 _SOURCE_KEYS = {"file", "format", "time_unit", "unit", "sign", "frame", "column", "columns",
                 "time_column", "curve", "apply_scale", "series", "channel", "delimiter"}
 FORMATS = ("csv", "lsdyna", "arcgen", "arcgen-avg", "safer", "isomme")
@@ -192,7 +192,7 @@ class Source:
 
     def _factor(self, quantity, unit, key):
         try:
-            return _units.factor(_TABLES[quantity], unit, quantity)
+            return units.factor(_TABLES[quantity], unit, quantity)
         except ValueError:
             raise _err(self.src, f"{self.where}.{key}", f"unknown {quantity} unit {unit!r}; "
                        f"expected one of {sorted(_TABLES[quantity])}") from None
@@ -241,7 +241,7 @@ class Source:
             curves = lsdyna.read_key_curves(path)
             if not curves:
                 raise _err(self.src, f"{self.where}.file", f"{path}: no *DEFINE_CURVE found")
-            c = lsdyna._select(curves, s.get("curve"), path)
+            c = lsdyna.select_curve(curves, s.get("curve"), path)
             if not isinstance(s.get("apply_scale"), bool):
                 raise _err(self.src, f"{self.where}.apply_scale", "true (units refer to the curve "
                            "after SFA/SFO/OFFA/OFFO) or false (to the tabulated numbers): "
@@ -331,7 +331,7 @@ class Source:
                        f"measures {ch.dimension} ({ch.quantity or 'another quantity'}), expected "
                        f"a {self.quantity}")
         try:
-            f = _units.factor(_TABLES[self.quantity], ch.unit, self.quantity)
+            f = units.factor(_TABLES[self.quantity], ch.unit, self.quantity)
         except ValueError:
             raise _err(self.src, f"{self.where}.channel", f"channel {ch.code!r} of {ch.source} "
                        f"is in {ch.unit!r}, not a {self.quantity} unit (expected one of "
@@ -348,10 +348,10 @@ class Source:
         out_t = [t * self.ft for t in ts]
         out_y = [y * self.fy for y in ys]
         if self.format == "lsdyna":  # digitised curves may repeat a time: merge (mean), in SI
-            from neckjax.io.lsdyna import _merge_duplicates
+            from neckjax.io.lsdyna import merge_duplicates
 
             c, path = self._lsdyna_curve
-            out_t[0], out_y[0] = _merge_duplicates(out_t[0], out_y[0], "mean", c, path)
+            out_t[0], out_y[0] = merge_duplicates(out_t[0], out_y[0], "mean", c, path)
         out_y = [self.sign * y for y in out_y]
         if self.guard_deg:
             for i, y in zip(ids, ys):

@@ -324,15 +324,15 @@ def load_config(path: str | Path | None = None, *, run: dict | None = None) -> F
 
 # ---- building the problem -----------------------------------------------------------------
 def nominal_params(cfg: FitConfig):
-    import neckjax
+    from neckjax.model.params import default_params, load_params, with_head_mass
 
     m = cfg["model"]
     if m["params"] in ("sagittal", "frontal"):
-        p = neckjax.default_params(m["params"])
+        p = default_params(m["params"])
     else:
-        p = neckjax.load_params(cfg.base_dir / m["params"])
+        p = load_params(cfg.base_dir / m["params"])
     if m["head_mass"] is not None:
-        p = neckjax.with_head_mass(p, m["head_mass"])
+        p = with_head_mass(p, m["head_mass"])
     return p
 
 
@@ -340,16 +340,17 @@ def _synthetic_experiment(cfg: FitConfig, e: dict, nominal, options):
     """Truth + noise corridors on the source input (see the module docstring)."""
     import jax.numpy as jnp
 
-    import neckjax
     from neckjax.experiments import catalog as ex
     from neckjax.experiments.corridor import Corridor
     from neckjax.fit.parameters import FreeParameter
+    from neckjax.simulation.pulse import builtin
+    from neckjax.simulation.simulate import simulate
 
     if e["source"] in ex.NAMES:
         base = ex.load(e["source"])
         pulse, plane, channels_src = base.pulse, base.plane, base.channels
     else:
-        case = neckjax.builtin(e["source"])
+        case = builtin(e["source"])
         pulse, plane, channels_src = case.pulse, case.plane, {}
     truth = nominal
     for k, factor in e.get("truth", {}).items():
@@ -358,7 +359,7 @@ def _synthetic_experiment(cfg: FitConfig, e: dict, nominal, options):
     dt = cfg["loss"]["dt"]
     t1 = e["window"][1]
     ts = np.arange(int(math.floor(t1 / dt + 1e-9)) + 1) * dt
-    r = neckjax.simulate(truth, pulse, ts=ts, **options)
+    r = simulate(truth, pulse, ts=ts, **options)
     if not bool(r.ok):
         raise RuntimeError(f"{cfg.source}: synthetic truth could not be simulated: {r.message}")
     rng = np.random.default_rng(int(e["seed"]))

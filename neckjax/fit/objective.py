@@ -187,14 +187,13 @@ class DynamicProblem:
         """``neckjax.simulate`` of ``fe`` (its experiment's pulse unless ``pulse`` is given)."""
         import diffrax
 
-        import neckjax
-
+        from neckjax.simulation.simulate import simulate
         from neckjax.solvers.choice import sensitivity_solver
 
         options = dict(self.options)
         if adjoint is None:  # forward-mode Jacobians: Rosenbrock tangents with W held fixed
             options["solver"] = sensitivity_solver(options.get("solver"), options.get("model", "1dof"))
-        return neckjax.simulate(
+        return simulate(
             params, fe.experiment.pulse if pulse is None else pulse, ts=fe.ts if ts is None else ts,
             adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw, **options)
 

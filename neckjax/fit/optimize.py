@@ -101,7 +101,7 @@ def _history_value(state) -> float:
     return float(info.f)
 
 
-class _Stepper:
+class Stepper:
     """Compiled init/step for one problem and method (reused across starts)."""
 
     def __init__(self, problem, s: OptimizerSettings):
@@ -351,8 +351,8 @@ def _call(f, y, args):
 
 
 def run_start(problem, z0, settings: OptimizerSettings, **kw) -> StartResult:
-    """Optimise one start (see :class:`_Stepper`)."""
-    return _Stepper(problem, settings).run(0, z0, **kw)
+    """Optimise one start (see :class:`Stepper`)."""
+    return Stepper(problem, settings).run(0, z0, **kw)
 
 
 def start_points(pmap, n: int, *, sampler: str = "lhs", seed: int = 0, spread: float = 0.5,
@@ -410,7 +410,7 @@ def run_multistart(problem, starts: np.ndarray, settings: OptimizerSettings, *,
 
     Progress: a bar on a terminal; otherwise (log file, pipe) one ``log`` line per step.
     """
-    stepper = _Stepper(problem, settings)
+    stepper = Stepper(problem, settings)
     done: list[StartResult] = []
     resume = None
     ck = Path(checkpoint) if checkpoint is not None else None

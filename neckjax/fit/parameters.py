@@ -35,16 +35,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from neckjax.model import muscles as _muscles
-from neckjax.model.params import _RANGES, JOINT_NAMES, LINK_NAMES, N_LINKS, NeckParams, with_head_mass
+from neckjax.model.params import JOINT_NAMES, LINK_NAMES, N_LINKS, RANGES, NeckParams, with_head_mass
 
 __all__ = ["FreeParameter", "ParameterMap", "FIELDS"]
 
 #: fields a fit may free (vector fields, per joint or link) and their units
-FIELDS = {name: _RANGES[name][2] for name in (
+FIELDS = {name: RANGES[name][2] for name in (
     "length", "theta0", "mass", "inertia", "A_flex", "B_flex", "A_ext", "B_ext", "c_rot",
     "k_axial", "c_axial", "lim_flex", "lim_ext")}
 FIELDS["head_mass"] = "kg"
-FIELDS.update({name: _RANGES[name][2] for name in _muscles.FIELDS})  # active muscles
+FIELDS.update({name: RANGES[name][2] for name in _muscles.FIELDS})  # active muscles
 #: scalar fields (one value for the whole neck: no joints)
 SCALAR_FIELDS = tuple(n for n in _muscles.FIELDS if n != "w_musc")
 _LINK_FIELDS = ("length", "mass", "inertia", "theta0")  # indexed by link name (or joint name)

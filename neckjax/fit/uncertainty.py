@@ -157,7 +157,7 @@ class _Profiled:
 def profile(problem, z_hat, name: str, *, se_z: float, s2_eff: float, points: int = 7,
             span: float = 3.0, settings=None, log=None) -> dict:
     """Profile likelihood of parameter ``name`` (see the module docstring)."""
-    from neckjax.fit.optimize import OptimizerSettings, _Stepper
+    from neckjax.fit.optimize import OptimizerSettings, Stepper
 
     labels = problem.pmap.labels
     k = labels.index(name)
@@ -166,7 +166,7 @@ def profile(problem, z_hat, name: str, *, se_z: float, s2_eff: float, points: in
     step = min(step, 2.0)
     grid = z_hat[k] + np.linspace(-span, span, points) * step
     settings = settings or OptimizerSettings(method="lm", max_steps=15)
-    stepper = _Stepper(_Profiled(problem, k), settings)
+    stepper = Stepper(_Profiled(problem, k), settings)
     from neckjax.fit.objective import lenient
 
     loss_hat = float(0.5 * np.sum(np.asarray(lenient(jax.jit(problem.residuals))(

@@ -24,14 +24,14 @@ CHANNELS = ("head_x", "head_z", "head_rot", "head_rot_t1")  #: head x/z rel. T1,
 def nbdl_subject_check(params, *, channels=CHANNELS, window=(0.0, 0.2),
                        dt: float = 0.002, **options) -> list[dict]:
     """Rows ``{subject, channel, fraction_inside, ok}`` (``options`` go to ``neckjax.simulate``)."""
-    import neckjax
     from neckjax.experiments import catalog as ex
+    from neckjax.simulation.simulate import simulate
 
     exp = ex.load("nbdl15g")
     ts = np.arange(int(round(window[1] / dt)) + 1) * dt
     rows = []
     for sid, pulse in ex.nbdl15g_subject_pulses().items():
-        r = neckjax.simulate(params, pulse, ts=ts, throw=False, **options)
+        r = simulate(params, pulse, ts=ts, throw=False, **options)
         ok = bool(r.ok)
         for name in channels:
             ch = exp.channel(name)

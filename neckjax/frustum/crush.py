@@ -30,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from neckjax.frustum.fold import (  # the one-fold layer, re-exported
-    _DEFAULT,
-    _TINY,
+    DEFAULT_OPTIONS,
+    TINY,
     FoldForce,
     InstantForce,
     Rates,
@@ -86,7 +86,7 @@ class History(NamedTuple):
         return jnp.max(end, axis=-1) >= self.stroke
 
 
-def crush_history(design: FrustumDesign, opts: CrushOptions = _DEFAULT) -> History:
+def crush_history(design: FrustumDesign, opts: CrushOptions = DEFAULT_OPTIONS) -> History:
     """Successive folds until the stroke ``L`` is used (docs/frustum.md §6).
 
     Fold 1 starts at ``R_top`` with ``a1 = 1``; fold ``i+1`` starts at ``R_f`` of fold ``i``
@@ -113,7 +113,7 @@ def crush_history(design: FrustumDesign, opts: CrushOptions = _DEFAULT) -> Histo
     init = (jnp.zeros_like(stroke), jnp.asarray(design.R_top, dtype=float))
     _, (ff, u0, active, ok) = jax.lax.scan(step, init, jnp.arange(opts.max_folds))
     w = jnp.where(active, ff.du, 0.0)
-    running = jnp.cumsum(w * ff.total) / jnp.maximum(jnp.cumsum(w), _TINY)
+    running = jnp.cumsum(w * ff.total) / jnp.maximum(jnp.cumsum(w), TINY)
     return History(ff, u0, active, ok, running, stroke)
 
 
@@ -124,7 +124,7 @@ def _fold_of(design: FrustumDesign, history: History) -> FoldGeometry:
 
 
 def history_curve(
-    design: FrustumDesign, history: History, opts: CrushOptions = _DEFAULT, n: int = 200
+    design: FrustumDesign, history: History, opts: CrushOptions = DEFAULT_OPTIONS, n: int = 200
 ) -> tuple[jax.Array, InstantForce]:
     """Instantaneous force over every fold of ``history`` at ``n`` points of θ1 per fold.
 
@@ -139,7 +139,7 @@ def history_curve(
 
 
 def work_at(
-    design: FrustumDesign, history: History, crush: jax.Array, opts: CrushOptions = _DEFAULT
+    design: FrustumDesign, history: History, crush: jax.Array, opts: CrushOptions = DEFAULT_OPTIONS
 ) -> jax.Array:
     """Total energy absorbed from first contact to crushing distance ``crush`` [J].
 

@@ -53,8 +53,10 @@ __all__ = [
     "fold_work_until",
 ]
 
-_DEFAULT = CrushOptions()
-_TINY = 1e-12
+#: the options used when none are given
+DEFAULT_OPTIONS = CrushOptions()
+#: floor of denominators that can vanish (a fold end, an empty weight sum), in their SI unit
+TINY = 1e-12
 
 
 @functools.lru_cache(maxsize=None)
@@ -70,7 +72,7 @@ def _nodes(upper: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
     return 0.5 * upper * (x + 1.0), 0.5 * upper * w
 
 
-def hinge_moment(design: FrustumDesign, opts: CrushOptions = _DEFAULT) -> jax.Array:
+def hinge_moment(design: FrustumDesign, opts: CrushOptions = DEFAULT_OPTIONS) -> jax.Array:
     """Fully plastic hinge moment per unit circumferential length ``M_p`` [N m/m]
     (docs/frustum.md §11.1, §12).
 
@@ -101,7 +103,7 @@ def _I1(R, s, a, b):
 
 def _safe_ratio(num, den):
     """``num/den`` with ``0`` where ``den`` vanishes, finite gradients on both branches."""
-    ok = jnp.abs(den) > _TINY
+    ok = jnp.abs(den) > TINY
     return jnp.where(ok, num / jnp.where(ok, den, 1.0), 0.0)
 
 
@@ -126,7 +128,7 @@ class Rates(NamedTuple):
 
 
 def energy_rates(
-    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = _DEFAULT
+    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = DEFAULT_OPTIONS
 ) -> Rates:
     """Energy dissipation rates of a fold at ``θ1`` (elementwise), docs/frustum.md §3.1-§3.5.
 
@@ -186,7 +188,7 @@ def energy_rates(
 
 
 def shell_work(
-    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = _DEFAULT
+    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = DEFAULT_OPTIONS
 ) -> tuple[jax.Array, jax.Array]:
     """Closed-form bending and hoop work from 0 to ``θ1`` [J] (docs/frustum.md §3.1-§3.2, [R]).
 
@@ -254,7 +256,7 @@ def fold_mean_force(
     h2: jax.Array,
     a1: jax.Array,
     R_in: jax.Array,
-    opts: CrushOptions = _DEFAULT,
+    opts: CrushOptions = DEFAULT_OPTIONS,
 ) -> FoldForce:
     """Mean crushing force of one complete fold and its components (eq 7.24).
 
@@ -300,7 +302,7 @@ class InstantForce(NamedTuple):
 
 
 def instantaneous_force(
-    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = _DEFAULT
+    design: FrustumDesign, fold: FoldGeometry, theta1: jax.Array, opts: CrushOptions = DEFAULT_OPTIONS
 ) -> InstantForce:
     """Force contributions ``(dW_i/dθ1)/(du/dθ1)`` at ``θ1`` (eqs 7.20-7.23) [N].
 
@@ -342,7 +344,7 @@ def _theta_at(fold: FoldGeometry, target: jax.Array, n_bisect: int = 60) -> jax.
 
 
 def fold_work_until(
-    design: FrustumDesign, fold: FoldGeometry, crush: jax.Array, opts: CrushOptions = _DEFAULT
+    design: FrustumDesign, fold: FoldGeometry, crush: jax.Array, opts: CrushOptions = DEFAULT_OPTIONS
 ) -> jax.Array:
     """Total work [J] dissipated in a fold up to crushing distance ``crush`` within it [m].
 

@@ -44,7 +44,7 @@ def read_pulse(path: str | Path, *, shift_time: bool = False, force: bool = Fals
     import numpy as np
 
     from neckjax.simulation.pulse import (
-        ONSET_KINKS, T0_TOLERANCE, Pulse, PulseFileError, _at_rest_until, _rest_end, implausible,
+        ONSET_KINKS, T0_TOLERANCE, Pulse, PulseFileError, at_rest_until, implausible, rest_end,
     )  # fmt: skip
 
     path = Path(path)
@@ -72,13 +72,13 @@ def read_pulse(path: str | Path, *, shift_time: bool = False, force: bool = Fals
         if missing:
             raise ValueError(f"{path}: LS-DYNA keyword files carry no units; pass "
                              + " and ".join(missing) + " (library: time_unit=, accel_unit=)")
-        from neckjax.io import _units
+        from neckjax.io import units as unit_tables
 
-        for flag, key, table, what in (("--pulse-time-unit", "time_unit", _units.TIME, "time"),
-                                       ("--pulse-accel-unit", "accel_unit", _units.ACCEL,
+        for flag, key, table, what in (("--pulse-time-unit", "time_unit", unit_tables.TIME, "time"),
+                                       ("--pulse-accel-unit", "accel_unit", unit_tables.ACCEL,
                                         "acceleration")):
             try:
-                _units.factor(table, units[key], what)
+                unit_tables.factor(table, units[key], what)
             except ValueError as err:
                 raise ValueError(f"{path}: {flag} (library: {key}=): {err}") from None
         pulse = read_key_pulse(path, **units)
@@ -89,7 +89,7 @@ def read_pulse(path: str | Path, *, shift_time: bool = False, force: bool = Fals
         raise ValueError(f"{path}: unsupported pulse file type '{suffix}' (expected .csv or .key)")
     smp = pulse.samples()
     t0 = float(smp["t"][0])
-    if t0 < -T0_TOLERANCE and _at_rest_until(smp, 0.0):
+    if t0 < -T0_TOLERANCE and at_rest_until(smp, 0.0):
         t0 = 0.0  # LS-DYNA habit: a leading point at rest before 0; the model's rest state is exact
     if abs(t0) > T0_TOLERANCE:
         col = columns["t"]
@@ -109,7 +109,7 @@ def read_pulse(path: str | Path, *, shift_time: bool = False, force: bool = Fals
     # grows the step, so the next step could jump over a short pulse. The first samples of the
     # motion become kinks (they are slope discontinuities of the linear interpolation anyway):
     # steps end on each of them, so the first steps of the motion are one sample spacing long.
-    onset = _rest_end(smp)
+    onset = rest_end(smp)
     if pulse.t[0] != smp["t"][0] or onset > 0.0:
         tt = smp["t"]
         kinks = tt[(tt >= onset) & (tt > 0.0)][:ONSET_KINKS] if onset > 0.0 else None

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from neckjax.io import _units
+from neckjax.io import units
 
 __all__ = ["Curve", "read_key_curves", "read_key_pulse"]
 
@@ -296,11 +296,11 @@ def read_key_pulse(path: str | os.PathLike, *, time_unit: str, accel_unit: str,
     curves = read_key_curves(path)
     if not curves:
         raise ValueError(f"{path}: no *DEFINE_CURVE or *DEFINE_CURVE_TITLE found")
-    c = _select(curves, curve, path)
-    ft = _units.factor(_units.TIME, time_unit, "time")
-    fa = _units.factor(_units.ACCEL, accel_unit, "acceleration")
+    c = select_curve(curves, curve, path)
+    ft = units.factor(units.TIME, time_unit, "time")
+    fa = units.factor(units.ACCEL, accel_unit, "acceleration")
     x, y = (c.x, c.y) if apply_scale else (c.a, c.o)
-    t, acc = _merge_duplicates(x * ft, y * fa, duplicate_times, c, path)
+    t, acc = merge_duplicates(x * ft, y * fa, duplicate_times, c, path)
     d = direction.strip().lower()
     if d not in ("x", "+x", "-x", "z", "+z", "-z"):
         raise ValueError(f"direction must be one of 'x', '-x', 'z', '-z', got {direction!r}")
@@ -314,7 +314,9 @@ def read_key_pulse(path: str | os.PathLike, *, time_unit: str, accel_unit: str,
     return Pulse.from_arrays(t, ax, az, None, name=label, source=str(path))
 
 
-def _merge_duplicates(t, y, mode, c: Curve, path):
+def merge_duplicates(t, y, mode, c: Curve, path):
+    """``(t, y)`` of curve ``c`` with repeated abscissae averaged (``mode="mean"``), else a
+    ``ValueError`` naming ``path`` and the point; decreasing abscissae are always an error."""
     d = np.diff(t)
     if np.any(d < 0):
         i = int(np.flatnonzero(d < 0)[0])
@@ -336,7 +338,9 @@ def _merge_duplicates(t, y, mode, c: Curve, path):
     return np.bincount(group, t, n) / counts, np.bincount(group, y, n) / counts
 
 
-def _select(curves: dict[int, Curve], curve, path) -> Curve:
+def select_curve(curves: dict[int, Curve], curve, path) -> Curve:
+    """The curve of ``curves`` (``*DEFINE_CURVE`` id -> curve) named by ``curve`` (an id or a
+    title); the only curve when ``curve`` is None; a ``ValueError`` listing them otherwise."""
     if curve is None:
         if len(curves) > 1:
             listing = ", ".join(f"{k} ({c.title!r})" if c.title else str(k) for k, c in curves.items())

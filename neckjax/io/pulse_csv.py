@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from neckjax.io import _units
+from neckjax.io import units
 
 __all__ = ["read_pulse_csv", "read_pulse_csv_arrays", "column_names", "MIN_ROWS"]
 
@@ -40,10 +40,10 @@ __all__ = ["read_pulse_csv", "read_pulse_csv_arrays", "column_names", "MIN_ROWS"
 MIN_ROWS = 2
 
 _QUANTITIES = {  # name -> unit table
-    "theta_t1": (_units.ANGLE, "angle"),
-    "t": (_units.TIME, "time"),
-    "ax": (_units.ACCEL, "acceleration"),
-    "az": (_units.ACCEL, "acceleration"),
+    "theta_t1": (units.ANGLE, "angle"),
+    "t": (units.TIME, "time"),
+    "ax": (units.ACCEL, "acceleration"),
+    "az": (units.ACCEL, "acceleration"),
 }
 
 
@@ -72,7 +72,7 @@ def _parse_header_field(name: str, path: str) -> tuple[str, float]:
         raise ValueError(f"{path}: unknown column {raw!r} (quantity {qty!r})")
     table, what = _QUANTITIES[qty]
     try:
-        f = _units.factor(table, unit, what)
+        f = units.factor(table, unit, what)
     except ValueError as err:
         raise ValueError(f"{path}: column {raw!r}: {err}") from None
     return qty, f

@@ -78,14 +78,14 @@ class NeckParams(eqx.Module):
     plane: str = eqx.field(static=True, default="sagittal")  # "sagittal" or "frontal" (metadata)
 
     def __check_init__(self):
-        for name in _VECTOR_FIELDS:
+        for name in VECTOR_FIELDS:
             shape = jnp.shape(getattr(self, name))
             if shape[-1:] != (N_LINKS,):
                 raise ValueError(f"NeckParams.{name} must have trailing shape ({N_LINKS},), got {shape}")
         if jnp.shape(self.w_musc)[-1:] != (N_LINKS,):
             raise ValueError(f"NeckParams.w_musc must have trailing shape ({N_LINKS},), got "
                              f"{jnp.shape(self.w_musc)}")
-        for name in _SCALAR_FIELDS + _MUSCLE_FIELDS[:-1]:
+        for name in SCALAR_FIELDS + MUSCLE_FIELDS[:-1]:
             if jnp.ndim(getattr(self, name)) not in (0, 1):
                 raise ValueError(f"NeckParams.{name} must be a scalar")
         if self.plane not in ("sagittal", "frontal"):
@@ -97,7 +97,7 @@ class NeckParams(eqx.Module):
         Skipped silently for traced values (inside ``jit``/``vmap``), where the caller has already
         validated the nominal set.
         """
-        for name, (lo, strict, unit) in _RANGES.items():
+        for name, (lo, strict, unit) in RANGES.items():
             value = getattr(self, name)
             if isinstance(value, jax.core.Tracer):
                 continue
@@ -120,11 +120,11 @@ class NeckParams(eqx.Module):
         return {
             "format": FORMAT,
             "plane": self.plane,
-            "units": {name: _RANGES[name][2] for name in _ALL_FIELDS},
+            "units": {name: RANGES[name][2] for name in ALL_FIELDS},
             "joints": list(JOINT_NAMES),
             "values": {
                 name: np.asarray(getattr(self, name), dtype=float).tolist()
-                for name in _ALL_FIELDS
+                for name in ALL_FIELDS
             },
         }
 
@@ -135,19 +135,19 @@ class NeckParams(eqx.Module):
         values = d.get("values")
         if not isinstance(values, dict):
             raise ValueError(f"{source}: missing object 'values'")
-        names = _ALL_FIELDS
+        names = ALL_FIELDS
         unknown = sorted(set(values) - set(names))
         if unknown:
             raise ValueError(f"{source}: unknown field(s) in 'values': {', '.join(unknown)}")
         # muscle fields are optional (parameter files written before they existed): defaults
-        missing = [n for n in names if n not in values and n not in _MUSCLE_FIELDS]
+        missing = [n for n in names if n not in values and n not in MUSCLE_FIELDS]
         if missing:
             raise ValueError(f"{source}: missing field(s) in 'values': {', '.join(missing)}")
         units = d.get("units", {})
         for n in names:
-            if n in units and units[n] != _RANGES[n][2]:
+            if n in units and units[n] != RANGES[n][2]:
                 raise ValueError(
-                    f"{source}: field '{n}' is given in '{units[n]}', expected '{_RANGES[n][2]}'"
+                    f"{source}: field '{n}' is given in '{units[n]}', expected '{RANGES[n][2]}'"
                 )
         arrays = {}
         for n in names:
@@ -157,7 +157,7 @@ class NeckParams(eqx.Module):
                 a = np.asarray(values[n], dtype=float)
             except (TypeError, ValueError):
                 raise ValueError(f"{source}: field '{n}' is not numeric") from None
-            want = (N_LINKS,) if n in _VECTOR_FIELDS or n == "w_musc" else ()
+            want = (N_LINKS,) if n in VECTOR_FIELDS or n == "w_musc" else ()
             if a.shape != want:
                 raise ValueError(f"{source}: field '{n}' must have shape {want}, got {a.shape}")
             arrays[n] = a
@@ -165,15 +165,17 @@ class NeckParams(eqx.Module):
 
 
 FORMAT = "neckjax.params/1"
-_VECTOR_FIELDS = (
+#: NeckParams fields with one value per link or joint (length 8)
+VECTOR_FIELDS = (
     "length", "theta0", "mass", "inertia", "A_flex", "B_flex", "A_ext", "B_ext", "c_rot",
     "k_axial", "c_axial", "lim_flex", "lim_ext",
 )  # fmt: skip
-_SCALAR_FIELDS = ("k_lim", "delta_lim", "c_lim")
-_MUSCLE_FIELDS = tuple(_mu.FIELDS)  # scalars except the per-joint weights w_musc
-_ALL_FIELDS = _VECTOR_FIELDS + _SCALAR_FIELDS + _MUSCLE_FIELDS
-# name -> (lower bound, strict?, unit)
-_RANGES = {
+#: scalar NeckParams fields of the joint limits
+SCALAR_FIELDS = ("k_lim", "delta_lim", "c_lim")
+MUSCLE_FIELDS = tuple(_mu.FIELDS)  # scalars except the per-joint weights w_musc
+ALL_FIELDS = VECTOR_FIELDS + SCALAR_FIELDS + MUSCLE_FIELDS
+#: field -> (lower bound, strict?, unit): the validity range and SI unit of each field
+RANGES = {
     "length": (0.0, True, "m"),
     "theta0": (-math.inf, False, "rad"),
     "mass": (0.0, True, "kg"),

@@ -390,7 +390,7 @@ def implausible(samples: dict, columns: dict[str, str], where: str = "") -> list
     return out
 
 
-def _rest_end(smp: dict) -> float:
+def rest_end(smp: dict) -> float:
     """Time [s] of the last sample before the first one that moves (a != 0 or θ != θ₀): the input
     is at rest up to there (linear interpolation). The first sample's time if it moves at once."""
     moving = (np.abs(smp["ax"]) > 0) | (np.abs(smp["az"]) > 0) | (smp["theta"] != smp["theta"][0])
@@ -400,6 +400,6 @@ def _rest_end(smp: dict) -> float:
     return float(smp["t"][max(i - 1, 0)])
 
 
-def _at_rest_until(smp: dict, t: float) -> bool:
+def at_rest_until(smp: dict, t: float) -> bool:
     """True if the input is exactly at rest (zero acceleration, constant rotation) up to time ``t``."""
-    return _rest_end(smp) >= t - T0_TOLERANCE
+    return rest_end(smp) >= t - T0_TOLERANCE

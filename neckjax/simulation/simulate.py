@@ -216,9 +216,9 @@ def simulate(
         solver_name = check_solver_name(solver)
         solver = make_solver(solver_name, n_coords(model))
     else:  # an instance: the controller tuned for its family
-        from neckjax.solvers.rosenbrock import _Rodas
+        from neckjax.solvers.choice import Rodas
 
-        solver_name = "rodas5p" if isinstance(solver, _Rodas) else None
+        solver_name = "rodas5p" if isinstance(solver, Rodas) else None
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     # Runtime checks as host callbacks (equinox's error_if, diffrax's throw=True) keep the compiled
     # solver out of JAX's persistent compilation cache. So the solve is traced with NaN-mode checks

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
 
 
-from neckjax.cli.commands.frustum import _csv as _rows_csv  # noqa: E402  (one CSV-of-rows writer)
+from neckjax.cli.commands.frustum import rows_csv  # noqa: E402  (one CSV-of-rows writer)
 
 
 def _csv(columns: dict) -> str:
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    import neckjax
+    from neckjax.core.version import __version__
     from neckjax.metrics import injury
     from neckjax.core.atomic import savefig, write_json, write_text
     from neckjax.design.chain import CRITERIA, evaluate, evaluate_rigid
@@ -142,14 +142,14 @@ def run(args: argparse.Namespace) -> int:
             command_wall_s=total_s, note="wall times on the machine that ran the command",
         ),
         optimiser=cfg.optimiser, multistart=None if res is None else res.starts,
-        neckjax_version=neckjax.__version__,
+        neckjax_version=__version__,
     )  # fmt: skip
     if args.out is None:
         return 0
     out = args.out
     write_json(out / "summary.json", summary)
     if res is not None:
-        write_text(out / "history.csv", _rows_csv(res.history))
+        write_text(out / "history.csv", rows_csv(res.history))
     write_text(out / "crush_curve.csv", _csv(dict(
         u_start_m=start.curve.u_nodes, F_start_N=start.curve.force,
         u_opt_m=best.curve.u_nodes, F_opt_N=best.curve.force)))  # fmt: skip

@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _csv(rows: list[dict]) -> str:
+def rows_csv(rows: list[dict]) -> str:
+    """CSV text of ``rows`` (dicts with the same keys, in order), header first; "" for none."""
     if not rows:
         return ""
     buf = io.StringIO()
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     import equinox as eqx
     import numpy as np
 
-    import neckjax
+    from neckjax.core.version import __version__
     from neckjax.core.atomic import Outputs, check_out_dir
     from neckjax.frustum import CrushOptions, table_7_1
     from neckjax.frustum import report
@@ -127,8 +128,8 @@ def run(args: argparse.Namespace) -> int:
                     F_fr=float(force.fr[i, j]), F_foam=float(force.foam[i, j]),
                 )  # fmt: skip
             )
-    write_text("folds.csv", _csv(rows))
-    write_text("curve.csv", _csv(curve_rows))
+    write_text("folds.csv", rows_csv(rows))
+    write_text("curve.csv", rows_csv(curve_rows))
     summary = dict(
         source=source,
         units="SI (m, N, J, kg, Pa, rad)",
@@ -137,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         options={k: getattr(opts, k) for k in opts.__dataclass_fields__},
         indicators=indd,
         folds=rows,
-        neckjax_version=neckjax.__version__,
+        neckjax_version=__version__,
     )  # fmt: skip
 
     if not args.no_plots:
@@ -162,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
             for name, d in d78.items()
             for m, f, h in zip(d["m"], d["F_norm"], d["h_over_h0"])
         ]
-        write_text("fig7_8_mean_force_fold_length_vs_m.csv", _csv(rows78))
+        write_text("fig7_8_mean_force_fold_length_vs_m.csv", rows_csv(rows78))
         fig = report.plot_fig78(d78)
         savefig(fig, "fig7_8_mean_force_fold_length_vs_m.png", dpi=120)
         plt.close(fig)
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
             for a, d in d710.items()
             for x, fi, ff in zip(d["u"], d["F_ind"], d["F_fr"])
         ]
-        write_text("fig7_10_taper_angle.csv", _csv(rows710))
+        write_text("fig7_10_taper_angle.csv", rows_csv(rows710))
         summary["fig7_10_mean"] = {
             f"{a:g} deg": dict(F_ind=d["mean_ind"], F_fr=d["mean_fr"], c_f=cf)
             for a, d in d710.items()

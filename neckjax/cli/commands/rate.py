@@ -37,14 +37,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     import numpy as np
 
-    import neckjax
     from neckjax.core import atomic as _atomic
+    from neckjax.core.version import __version__
     from neckjax.experiments import catalog as E
-    from neckjax.model.params import load_params
+    from neckjax.model.params import default_params, load_params
 
     _atomic.check_out_dir(args.out)
     exp = E.load(args.experiment)
-    params = load_params(args.params) if args.params else neckjax.default_params(exp.plane)
+    params = load_params(args.params) if args.params else default_params(exp.plane)
     if args.params and getattr(params, "plane", exp.plane) != exp.plane:
         raise ValueError(f"{args.params}: parameter set is for the {params.plane} plane; "
                          f"{exp.name} needs {exp.plane}")
@@ -80,7 +80,7 @@ def run(args) -> int:
                              plane=params.plane, config=cfg),
         "metric": "ISO/TS 18571:2014 (10 kHz, defaults; reference = corridor centre curve)",
         "scores": {k: v.as_dict() for k, v in scores.items()},
-        "solve_wall_s": wall, "neckjax_version": neckjax.__version__,
+        "solve_wall_s": wall, "neckjax_version": __version__,
     }
     if not args.no_plots:
         import matplotlib

@@ -71,20 +71,22 @@ def load(path: Path) -> dict:
 def run(args) -> int:
     import pandas as pd
 
-    import neckjax as nj
-    from neckjax.studies import sensitivity as sens
     from neckjax.core.atomic import Outputs, check_out_dir
+    from neckjax.core.version import __version__
+    from neckjax.model.params import sagittal, with_head_mass
+    from neckjax.simulation.pulse import builtin
+    from neckjax.studies import sensitivity as sens
 
     check_out_dir(args.out)
     cfg = load(args.config)
     out: Path = args.out
     files = Outputs(out, "sensitivity")
     atomic_path, savefig = files.atomic, files.savefig
-    summary: dict = {"config": cfg, "neckjax": nj.__version__}
+    summary: dict = {"config": cfg, "neckjax": __version__}
     if "gradients" in cfg:
         g = cfg["gradients"]
-        case = nj.builtin(g.get("case", "rear-32kmh"))
-        params = nj.with_head_mass(nj.sagittal(), case.head_mass)
+        case = builtin(g.get("case", "rear-32kmh"))
+        params = with_head_mass(sagittal(), case.head_mass)
         values, grads = sens.criterion_gradients(
             params, case.pulse, names=tuple(g.get("criteria", sens.MAIN_CRITERIA)),
             temperature=g.get("temperature", 0.01), t_end=g.get("t_end", case.t_end),

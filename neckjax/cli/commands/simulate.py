@@ -78,8 +78,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _load_inputs(args):
-    import neckjax as nj
+    from neckjax.io import read_pulse
     from neckjax.model.params import default_params, load_params, with_head_mass
+    from neckjax.simulation.pulse import builtin
 
     case = None
     if args.pulse is not None:
@@ -91,7 +92,7 @@ def _load_inputs(args):
         if args.pulse_curve:
             units["curve"] = args.pulse_curve
         notes = []
-        pulse = nj.read_pulse(args.pulse, shift_time=args.shift_pulse, force=args.force,
+        pulse = read_pulse(args.pulse, shift_time=args.shift_pulse, force=args.force,
                               notes=notes, **units)
         for note in notes:
             print(f"neckjax simulate: {note}", file=sys.stderr)
@@ -101,7 +102,7 @@ def _load_inputs(args):
         plane = args.plane or "sagittal"
         head_mass = None
     else:
-        case = nj.builtin(args.case or DEFAULT_CASE)
+        case = builtin(args.case or DEFAULT_CASE)
         pulse, t_end = case.pulse, case.t_end if args.t_end is None else args.t_end
         plane = args.plane or case.plane
         head_mass = case.head_mass
@@ -159,9 +160,10 @@ def timeseries_csv(resp, model: str) -> str:
 def run(args) -> int:
     import numpy as np
 
-    import neckjax as nj
     from neckjax.core import atomic as _atomic
+    from neckjax.core.version import __version__
     from neckjax.metrics import peaks
+    from neckjax.simulation.simulate import simulate
 
     _atomic.check_out_dir(args.out)
     if args.pulse is None and (args.shift_pulse or args.force):
@@ -174,7 +176,7 @@ def run(args) -> int:
 
     cfg = records.apply(args, args.params, command="simulate")  # flags > params.json > defaults
     t0 = time.perf_counter()
-    resp = nj.simulate(params, pulse, config=cfg, t_end=t_end, n_save=args.n_save, throw=False)
+    resp = simulate(params, pulse, config=cfg, t_end=t_end, n_save=args.n_save, throw=False)
     resp.head_x.block_until_ready()
     wall = time.perf_counter() - t0
     if not bool(resp.ok):
@@ -187,7 +189,7 @@ def run(args) -> int:
               f"({hint}); nothing written", file=sys.stderr)  # fmt: skip
         return 3
     summary = {
-        "neckjax_version": nj.__version__,
+        "neckjax_version": __version__,
         "case": case.name if case else None,
         "case_description": case.description if case else None,
         "pulse_file": str(args.pulse) if args.pulse else None,
