@@ -204,7 +204,7 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
     base = {"head_mass": 4.7, "stiffness_scale": 1.0, "damping_scale": 1.0, "delta_v": 5.0,
             "duration": 0.100, **(defaults or {})}  # fmt: skip
     nominal = sagittal() if nominal is None else nominal
-    fn = pop._compiled_chunk_fn("1dof", "camacho", "smooth", float(t_end), int(n_save),
+    fn = pop.compiled_chunk_fn("1dof", "camacho", "smooth", float(t_end), int(n_save),
                                 float(rtol), float(atol), int(max_steps),
                                 None if temperature is None else float(temperature))  # fmt: skip
 
