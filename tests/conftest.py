@@ -1,4 +1,4 @@
-"""Test setup: x64, Agg, and where the experimental data come from.
+"""Test setup: x64, Agg, where the experimental data come from, and the test tiers (end of file).
 
 Data tests read the offline mirror ``NECKJAX_DATA_MIRROR`` (default ``../shared/data`` beside the
 repository, as on CI). When neither that mirror nor the data's origin (raw.githubusercontent.com)
@@ -110,3 +110,20 @@ def pytest_runtest_makereport(item, call):
 def _as_skipped(rep, item):
     rep.outcome = "skipped"
     rep.longrepr = (str(item.path), item.location[1] or 0, "Skipped: " + SKIP_REASON)
+
+
+# -- test tiers -------------------------------------------------------------------------------
+# CI runs two commands (.ci/run): the README's fast tier, `pytest -m "not slow"`, then the rest,
+# `pytest -m "slow or e2e"`. Every ``e2e`` test (end-to-end CLI, notebook and parallel-backend
+# runs) is also ``slow``, so it runs once, in the second command; tests/test_tiers.py checks that
+# the two commands partition the suite.
+TIER_MARKS: dict[str, frozenset[str]] = {}  # node id -> marker names, every collected test
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(config, items):
+    """Add ``slow`` to every ``e2e`` test and record each test's markers before ``-m`` deselects."""
+    for item in items:
+        if item.get_closest_marker("e2e") is not None and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.slow)
+        TIER_MARKS[item.nodeid] = frozenset(m.name for m in item.iter_markers())

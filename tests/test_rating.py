@@ -28,8 +28,10 @@ def test_agrees_with_reference_implementation(name):
     ref, cmp = PAIRS[name]
     got = iso18571_arrays(ref, cmp).as_dict()
     want = REFERENCE[name]
+    # the largest difference over all pairs and scores is 2.9e-14 (measured 2026-12-17): the two
+    # implementations compute the same numbers up to round-off
     for key in ("total", "corridor", "phase", "magnitude", "slope"):
-        assert got[key] == pytest.approx(want[key], abs=1e-3), key
+        assert got[key] == pytest.approx(want[key], abs=1e-12), key
     assert got["shift"] == want["shift"]
 
 

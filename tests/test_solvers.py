@@ -117,9 +117,28 @@ def test_nonfinite_stage_is_rejected_not_propagated():
     assert bool(jnp.all(jnp.isfinite(err)))
 
 
-def test_every_named_solver_builds():
+@pytest.mark.slow
+def test_every_named_solver_with_its_controller_solves_an_oscillator():
+    """Each named (solver, controller) pair, as simulate builds it, on q'' = -ω² q - 2ζω q'
+    (ω = 300 rad/s, ζ = 0.05; state [q, q'], so the Rodas second-order reduction applies),
+    0-50 ms at rtol 1e-8: the end state equals the closed form to 1e-6 of the amplitude."""
+    from neckjax.solvers.choice import make_controller
+
+    w, zeta = 300.0, 0.05
+    wd = w * np.sqrt(1 - zeta**2)
+    vf = lambda t, y, args: jnp.array([y[1], -w * w * y[0] - 2 * zeta * w * y[1]])  # noqa: E731
+    t1 = 0.05
+    decay = np.exp(-zeta * w * t1)
+    exact_q = decay * (np.cos(wd * t1) + zeta * w / wd * np.sin(wd * t1))  # q(0) = 1, q'(0) = 0
     for name in SOLVERS:
-        make_solver(name, 8)
+        solver = make_solver(name, 1)
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(vf), solver, 0.0, t1, 1e-5, jnp.array([1.0, 0.0]),
+            stepsize_controller=make_controller(name, 1e-8, 1e-10), max_steps=20_000,
+        )  # fmt: skip
+        assert abs(float(sol.ys[-1, 0]) - exact_q) < 1e-6, name
+        if name.startswith("rodas"):
+            assert solver.second_order == 1, name
 
 
 @pytest.mark.slow
