@@ -62,7 +62,7 @@ from scipy.integrate import BDF, LSODA, Radau, solve_ivp  # noqa: E402
 import neckjax  # noqa: E402
 from neckjax.simulation import simulate as nj_solve  # noqa: E402
 from neckjax.model.params import sagittal  # noqa: E402
-from neckjax.simulation.pulse import builtin  # noqa: E402
+from neckjax.simulation.cases import builtin  # noqa: E402
 from numpy_model import NumpyNeck  # noqa: E402
 
 CASE = "rear-32kmh"

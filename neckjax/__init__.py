@@ -24,7 +24,7 @@ from neckjax.model.params import sagittal as sagittal
 from neckjax.model.params import save_params as save_params
 from neckjax.model.params import with_head_mass as with_head_mass
 from neckjax.simulation.pulse import Pulse as Pulse
-from neckjax.simulation.pulse import builtin as builtin
+from neckjax.simulation.cases import builtin as builtin
 from neckjax.io import read_pulse as read_pulse
 from neckjax.simulation.simulate import Response as Response
 from neckjax.simulation.simulate import simulate as simulate

@@ -25,7 +25,7 @@ def no_peers(monkeypatch):
 
 def test_peers_skip_cleanly_without_packages(no_peers):
     bench = importlib.import_module("bench_simulate")
-    from neckjax.simulation.pulse import builtin
+    from neckjax.simulation.cases import builtin
 
     ts = np.linspace(0.0, 0.3, 301)
     runners = bench.peer_runners(

@@ -312,3 +312,16 @@ def test_old_module_turned_package_forwards_its_names(package, name):
     assert value is getattr(importlib.import_module(new), name)
     with pytest.raises(AttributeError):
         getattr(pkg, "no_such_name")
+
+
+def test_names_moved_between_modules_still_resolve():
+    import neckjax.simulation.cases as cases
+    import neckjax.simulation.pulse as pulse
+
+    vars(pulse).pop("builtin", None)
+    with pytest.warns(DeprecationWarning, match=r"neckjax\.simulation\.pulse\.builtin moved to "
+                                                r"neckjax\.simulation\.cases\.builtin"):
+        from neckjax.simulation.pulse import builtin
+    assert builtin is cases.builtin
+    with pytest.raises(AttributeError):
+        pulse.no_such_name  # noqa: B018

@@ -19,7 +19,7 @@ import pytest
 
 import neckjax  # noqa: F401  (float64)
 from neckjax.model.params import sagittal
-from neckjax.simulation.pulse import builtin
+from neckjax.simulation.cases import builtin
 
 from reference_model import DEG, N, RefInput, RefParams, Reference
 

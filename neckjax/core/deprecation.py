@@ -10,7 +10,9 @@ in ``sys.modules``) and hands back the *same* module object, so ``import neckjax
 Two old names are now packages themselves (``neckjax.experiments``, ``neckjax.cli``): the import
 system finds those packages before any finder, so their ``__init__`` forwards the names of the old
 module (``from neckjax.experiments import nbdl15g_subject_pulses``) through
-:func:`forward_attributes`, with the same warning.
+:func:`forward_attributes`, with the same warning. Names that moved from one module to another
+(the built-in cases, from ``simulation.pulse`` to ``simulation.cases``) go the same way
+(:func:`forward_names`).
 """
 
 from __future__ import annotations
@@ -134,22 +136,29 @@ def package_getattr(package: str):
     return __getattr__
 
 
+def forward_names(module: str, new: str, names=None):
+    """A module ``__getattr__`` for ``module``: the ``names`` that moved to module ``new`` (all of
+    its names when None) are fetched from there, with a DeprecationWarning, once per name."""
+
+    def __getattr__(name: str):
+        # a submodule of a package (neckjax.cli.main) is not an old name: the import system loads
+        # it after this AttributeError
+        if not name.startswith("__") and (names is None or name in names) and not (
+                "__path__" in vars(sys.modules[module])
+                and importlib.util.find_spec(f"{module}.{name}") is not None):
+            target = importlib.import_module(new)
+            if hasattr(target, name):
+                warnings.warn(message(f"{module}.{name}", f"{new}.{name}"), DeprecationWarning,
+                              stacklevel=2)
+                value = getattr(target, name)
+                setattr(sys.modules[module], name, value)  # warn once: later lookups find it
+                return value
+        raise AttributeError(f"module {module!r} has no attribute {name!r}")
+
+    return __getattr__
+
+
 def forward_attributes(package: str):
     """A module ``__getattr__`` for ``package`` (an old module that became a package): names of
     the old module are fetched from its new place :data:`FORWARDED` ``[package]``, with a warning."""
-    new = FORWARDED[package]
-
-    def __getattr__(name: str):
-        # a submodule of the package (neckjax.cli.main) is not an old name: the import system
-        # loads it after this AttributeError
-        if not name.startswith("__") and importlib.util.find_spec(f"{package}.{name}") is None:
-            target = importlib.import_module(new)
-            if hasattr(target, name):
-                warnings.warn(message(f"{package}.{name}", f"{new}.{name}"), DeprecationWarning,
-                              stacklevel=2)
-                value = getattr(target, name)
-                setattr(sys.modules[package], name, value)  # warn once: later lookups find it
-                return value
-        raise AttributeError(f"module {package!r} has no attribute {name!r}")
-
-    return __getattr__
+    return forward_names(package, FORWARDED[package])

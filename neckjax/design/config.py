@@ -146,7 +146,7 @@ def load_config(path: str | Path) -> DesignConfig:
     """
     from neckjax.io import read_pulse
     from neckjax.model.params import load_params, sagittal
-    from neckjax.simulation.pulse import CASE_NAMES, builtin
+    from neckjax.simulation.cases import CASE_NAMES, builtin
 
     path = Path(path)
     data = read_toml(path, "design config")

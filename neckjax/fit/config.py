@@ -244,7 +244,7 @@ def _validate_experiment(src, where, e, kind):
         if "source" not in e:
             raise _err(src, f"{where}.source", "synthetic data need a source input (a built-in "
                        "case such as 'rear-32kmh' or an experiment name)")
-        from neckjax.simulation.pulse import CASE_NAMES
+        from neckjax.simulation.cases import CASE_NAMES
 
         if e["source"] not in ex.NAMES and e["source"] not in CASE_NAMES:
             raise _err(src, f"{where}.source", f"unknown case or experiment {e['source']!r}")
@@ -343,7 +343,7 @@ def _synthetic_experiment(cfg: FitConfig, e: dict, nominal, options):
     from neckjax.experiments import catalog as ex
     from neckjax.experiments.corridor import Corridor
     from neckjax.fit.parameters import FreeParameter
-    from neckjax.simulation.pulse import builtin
+    from neckjax.simulation.cases import builtin
     from neckjax.simulation.simulate import simulate
 
     if e["source"] in ex.NAMES:

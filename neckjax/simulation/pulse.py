@@ -1,19 +1,17 @@
-"""T1 motion input: acceleration history and optional T1 rotation, plus the built-in cases.
+"""T1 motion input: acceleration history and optional T1 rotation.
 
 A :class:`Pulse` holds samples in SI: time [s], the *measured* T1 acceleration [m/s²] in non-rotating
 lab axes (x forward, z up) and the T1 rotation [rad] from its initial orientation (+ extension, the
 same sense as the model's angles). Accelerations are interpolated linearly (held constant outside the
 samples); the rotation is a natural cubic spline, so that β, β̇ and β̈ are continuous.
 
-Built-in cases (:func:`builtin`) are **reconstructions** from the thesis text: the thesis drove the
-model with FE-derived T1 pulses (ch. 3/4) and a measured sled pulse (ch. 5) that are not published,
-so simple half-sines with the stated peak, duration or Δv are used (``docs/model.md`` §5).
+The built-in load cases (:func:`~neckjax.simulation.cases.builtin`) are in
+:mod:`neckjax.simulation.cases`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
 
 import equinox as eqx
@@ -266,66 +264,6 @@ def _natural_spline(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.asarray(CubicSpline(t, y, bc_type="natural").c)
 
 
-# ---- built-in cases --------------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class Case:
-    """A built-in load case: pulse, parameter plane, head mass [kg], end time [s]."""
-
-    name: str
-    pulse: Pulse
-    plane: str
-    head_mass: float
-    t_end: float
-    description: str
-
-
-def _cases() -> dict[str, Case]:
-    g = G0
-    peak_32 = 5.0 * math.pi / (2 * 0.100)  # Δv 5 m/s in 100 ms -> 78.54 m/s^2
-    return {
-        "rear-sled": Case(
-            "rear-sled",
-            Pulse.half_sine(21.0, 0.192, t_end=0.4, name="rear-sled"),
-            "sagittal", 3.0, 0.4,
-            "Thesis ch. 5 sled prototype (reconstruction): half-sine T1 x-acceleration, peak +21 m/s² "
-            "at 96 ms (Δv 2.57 m/s), 3 kg head with inertia scaled by 3/4.7; the measured rebound "
-            "after 200 ms is not reproduced.",
-        ),
-        "rear-32kmh": Case(
-            "rear-32kmh",
-            Pulse.half_sine(peak_32, 0.100, t_end=0.3, name="rear-32kmh"),
-            "sagittal", 4.7, 0.3,
-            "Thesis ch. 3 32 km/h rear collision (reconstruction): seat Δv 5 m/s within 100 ms, "
-            "half-sine peak +78.5 m/s² (8 g) applied directly as T1 acceleration.",
-        ),
-        "frontal-15g": Case(
-            "frontal-15g",
-            Pulse.half_sine(-15.0 * g, 0.100, t_end=0.3, name="frontal-15g"),
-            "sagittal", 4.7, 0.3,
-            "Frontal impact (reconstruction of thesis ch. 4): half-sine T1 x-acceleration, "
-            "-15 g peak over 100 ms (Δv -9.4 m/s).",
-        ),
-        "lateral": Case(
-            "lateral",
-            Pulse.half_sine(10.0 * g, 0.080, t_end=0.2, name="lateral"),
-            "frontal", 4.7, 0.2,
-            "Lateral impact, frontal-plane model: half-sine 10 g over 80 ms along the model's "
-            "lateral axis (no thesis pulse is published).",
-        ),
-    }
-
-
-CASE_NAMES = ("rear-sled", "rear-32kmh", "frontal-15g", "lateral")
-
-
-def builtin(name: str) -> Case:
-    """A built-in case by name (see ``CASE_NAMES``)."""
-    cases = _cases()
-    if name not in cases:
-        raise ValueError(f"unknown case {name!r}; expected one of {', '.join(CASE_NAMES)}")
-    return cases[name]
-
-
 #: Plausibility limits of a crash pulse file (SI), see :func:`implausible`. Crash and sled pulses last
 #: from a few ms to a few hundred ms, are sampled at >= 1 kHz (here: median spacing <= 20 ms), peak
 #: between a fraction of a g and some tens of g, and rotate T1 by tens of degrees.
@@ -403,3 +341,10 @@ def rest_end(smp: dict) -> float:
 def at_rest_until(smp: dict, t: float) -> bool:
     """True if the input is exactly at rest (zero acceleration, constant rotation) up to time ``t``."""
     return rest_end(smp) >= t - T0_TOLERANCE
+
+
+from neckjax.core.deprecation import forward_names as _forward_names  # noqa: E402
+
+# the built-in cases lived here: their names still resolve, with a DeprecationWarning
+__getattr__ = _forward_names("neckjax.simulation.pulse", "neckjax.simulation.cases",
+                             ("Case", "CASE_NAMES", "builtin"))

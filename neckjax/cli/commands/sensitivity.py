@@ -74,7 +74,7 @@ def run(args) -> int:
     from neckjax.core.atomic import Outputs, check_out_dir
     from neckjax.core.version import __version__
     from neckjax.model.params import sagittal, with_head_mass
-    from neckjax.simulation.pulse import builtin
+    from neckjax.simulation.cases import builtin
     from neckjax.studies import sensitivity as sens
 
     check_out_dir(args.out)

@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from neckjax.simulation.pulse import CASE_NAMES
+from neckjax.simulation.cases import CASE_NAMES
 
 DEFAULT_CASE = "rear-32kmh"
 
@@ -80,7 +80,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _load_inputs(args):
     from neckjax.io import read_pulse
     from neckjax.model.params import default_params, load_params, with_head_mass
-    from neckjax.simulation.pulse import builtin
+    from neckjax.simulation.cases import builtin
 
     case = None
     if args.pulse is not None:
