@@ -36,7 +36,7 @@ from scipy.optimize import least_squares  # noqa: E402
 
 from neckjax.fit.config import load_config  # noqa: E402
 from neckjax.fit.config import build_problem  # noqa: E402
-from neckjax.fit.optimize import OptimizerSettings, _Stepper  # noqa: E402
+from neckjax.fit.optimize import OptimizerSettings, Stepper  # noqa: E402
 from numpy_model import NumpyNeck  # noqa: E402
 
 
@@ -156,7 +156,7 @@ def main(argv=None):
         return
 
     # neckjax: the first run includes compilation; the second reuses the compiled step
-    stepper = _Stepper(problem, s)
+    stepper = Stepper(problem, s)
     t0 = time.perf_counter()
     first = stepper.run(0, z0)
     t_first = time.perf_counter() - t0

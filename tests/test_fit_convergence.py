@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import neckjax
-from neckjax.fit.optimize import OptimizerSettings, _Stepper, convergence, scaled_gradient_norm
+from neckjax.fit.optimize import OptimizerSettings, Stepper, convergence, scaled_gradient_norm
 from neckjax.fit.parameters import FreeParameter, ParameterMap
 
 
@@ -32,12 +32,12 @@ class _Exp:
 @pytest.mark.parametrize("method", ["lm", "bfgs"])
 def test_fit_stops_on_a_stated_criterion_or_says_step_limit(method):
     prob = _Exp()
-    res = _Stepper(prob, OptimizerSettings(method=method, max_steps=200)).run(0, np.zeros(2))
+    res = Stepper(prob, OptimizerSettings(method=method, max_steps=200)).run(0, np.zeros(2))
     assert res.converged and res.criterion in ("ftol", "gtol", "xtol", "cauchy")
     assert res.steps < 200
     v_hat = np.linalg.lstsq(prob.A, prob.b, rcond=None)[0]
     np.testing.assert_allclose(np.exp(res.z), v_hat, rtol=1e-3)
-    short = _Stepper(prob, OptimizerSettings(method=method, max_steps=1, ftol=0.0, gtol=0.0,
+    short = Stepper(prob, OptimizerSettings(method=method, max_steps=1, ftol=0.0, gtol=0.0,
                                              xtol=0.0)).run(0, np.zeros(2))
     assert not short.converged and short.criterion == "max_steps"
     assert "step limit" in short.message
