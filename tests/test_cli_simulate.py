@@ -8,6 +8,7 @@ import pytest
 from neckjax.cli.main import main
 
 
+@pytest.mark.e2e
 def test_simulate_case_writes_outputs(tmp_path, capsys):
     out = tmp_path / "run"
     rc = main(["simulate", "--case", "rear-32kmh", "--t-end", "0.2", "--n-save", "201", "--out", str(out)])
@@ -28,6 +29,7 @@ def test_simulate_case_writes_outputs(tmp_path, capsys):
     assert "peak head x" in capsys.readouterr().out
 
 
+@pytest.mark.e2e
 def test_simulate_pulse_csv_and_params_roundtrip(tmp_path):
     t = np.linspace(0, 0.15, 151)
     a = 60.0 * np.sin(np.pi * np.clip(t / 0.1, 0, 1))
@@ -79,6 +81,7 @@ def test_bad_options(tmp_path, capsys):
     assert "missing.json" in capsys.readouterr().err
 
 
+@pytest.mark.e2e
 def test_solver_failure_exits_nonzero_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "o"
     rc = main(["simulate", "--case", "rear-32kmh", "--t-end", "0.2", "--max-steps", "20", "--out", str(out)])

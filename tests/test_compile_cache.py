@@ -16,7 +16,7 @@ assert bool(r.ok)
 """
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_simulate_executable_is_written_to_the_cache(tmp_path):
     env = dict(os.environ, NECKJAX_COMPILE_CACHE=str(tmp_path), JAX_PLATFORMS="cpu")
     env.pop("NECKJAX_NO_COMPILE_CACHE", None)

@@ -191,7 +191,7 @@ def test_isomme_header_unit_and_dimension_are_checked(tmp_path):
         E.load(str(f))
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_rate_and_fit_an_experiment_file(tmp_path):
     """`neckjax rate --experiment FILE` and a fit file naming an experiment file, end to end
     (the README example). The subjects' mean is the thesis model, so the rating is ~1 and the

@@ -163,7 +163,7 @@ def test_rate_against_corridor_centre(nbdl):
     assert s.total == pytest.approx(1.0)
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_rate_kang_frontal(tmp_path, capsys):
     import json
 

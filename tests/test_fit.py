@@ -340,6 +340,7 @@ def test_multistart_resume_gives_the_uninterrupted_result(static_problem, tmp_pa
         assert a.z == b.z and a.history == b.history and a.steps == b.steps
 
 
+@pytest.mark.e2e
 def test_fit_cli_static_writes_every_output(tmp_path, capsys):
     from neckjax.cli.main import main
 

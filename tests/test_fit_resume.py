@@ -87,7 +87,7 @@ def test_progress_lines_when_not_a_terminal(static_problem, capsys):
     assert sum("step" in m and "loss" in m and "/3" in m for m in lines) == 3, lines
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_dynamic_fit_cli_interrupted_and_resumed_reports_the_truth(tmp_path, monkeypatch, capsys):
     """The issue-11 case end to end: a dynamic fit (ODE solves) killed after its 2nd step and rerun
     gives the uninterrupted outputs: the same history.csv (from step 0), params.json and loss line."""

@@ -86,7 +86,7 @@ def test_pareto_mask_and_foam_density():
     assert float(foam_density(0.0)) == 0.0
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_writes_outputs(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["frustum", "--friction", "0.2", "--out", str(out)]) == 0

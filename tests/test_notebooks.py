@@ -1,22 +1,48 @@
-"""Every notebook in notebooks/ (jupytext py:percent) executes without error."""
+"""Every notebook in notebooks/ (jupytext py:percent) executes (SMOKE=1) and, for 00-02, what it
+computes is checked against an independent value (a check cell appended to the notebook)."""
 
 import pathlib
 
 import pytest
 
 NOTEBOOKS = sorted((pathlib.Path(__file__).parent.parent / "notebooks").glob("*.py"))
-#: notebooks whose SMOKE run alone takes over a minute on 2 cores (a fit; Sobol' + gradients): run
-#: with the slow cases (plain `pytest`) to keep the CI suite near 10 minutes
-SLOW = {"02_fit_stiffness_to_corridors", "04_gradient_sensitivity"}
-CASES = [pytest.param(p, marks=pytest.mark.slow) if p.stem in SLOW else p for p in NOTEBOOKS]
+
+# Code run in the notebook's kernel after its last cell, with the notebook's own variables.
+CHECKS = {
+    # thesis Table 4.5, lateral 1-DOF MBD: 86.7 mm, 26.4 mm, 43.2 deg (the notebook saves at
+    # 0.67 ms, the README table at 0.5 ms: 86.6 mm, 43.2 deg); the whiplash S-shape exists
+    "00_simulate": """
+pk = peaks.peak_summary(results["lateral", ("1dof", "thesis", "stop")])
+assert abs(1e3 * abs(pk["head_x_m"]["peak"]) - 86.7) < 1.0, pk
+assert abs(np.degrees(abs(pk["head_rot_rad"]["peak"])) - 43.2) < 0.5, pk
+assert phi[i, :5].sum() > 0 and phi[i, 7] < 0, (i, phi[i])
+""",
+    # every experiment loads; the scores are ISO/TS 18571 scores of one case per channel
+    "01_data_and_corridors": """
+assert sorted(exps) == sorted(E.NAMES)
+assert len(rows) == len(exps["kang2018-frontal"].channels)
+assert all(0.0 <= s.total <= 1.0 for *_, s in rows)
+""",
+    # the LM steps lower the loss, and the reported variance inflation is (1 + rho)/(1 - rho)
+    "02_fit_stiffness_to_corridors": """
+assert hist.loss.iloc[-1] < hist.loss.iloc[0], hist
+rho = unc["lag1_autocorrelation"]
+assert abs(unc["variance_inflation"] - (1 + rho) / (1 - rho)) < 1e-6 * unc["variance_inflation"]
+""",
+}
 
 
-@pytest.mark.parametrize("path", CASES, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, tmp_path, monkeypatch):
+@pytest.mark.e2e
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs_and_its_results_check(path, tmp_path, monkeypatch):
     jupytext = pytest.importorskip("jupytext")
     nbclient = pytest.importorskip("nbclient")
+    import nbformat
+
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("SMOKE", "1")  # notebooks shrink their sweeps; the full run is the same code
     nb = jupytext.read(path)
+    if path.stem in CHECKS:
+        nb.cells.append(nbformat.v4.new_code_cell(CHECKS[path.stem]))
     client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
     client.execute()

@@ -202,6 +202,7 @@ def test_foreign_run_directory_is_refused(full_run):
     assert pop.config_hash(other) != pop.config_hash(cfg)
 
 
+@pytest.mark.e2e
 def test_cli_population_writes_results_and_summary(full_run, tmp_path, capsys):
     _, _, df_full = full_run
     cfg_file = tmp_path / "tiny.toml"
@@ -399,7 +400,7 @@ def test_chunks_group_similar_delta_v_and_cover_every_member_once():
 SIX = {**TINY, "study": {**TINY["study"], "n": 6}}  # 3 chunks of 2
 
 
-@pytest.mark.slow  # ~25 s (starting a LocalCluster); dask is an optional extra
+@pytest.mark.e2e  # ~25 s (starting a LocalCluster); dask is an optional extra
 def test_dask_backend_resumes_and_writes_the_serial_results(tmp_path):
     """A run interrupted on the serial backend is finished by dask tasks on a LocalCluster (one
     worker process, to keep it short: each worker compiles once): the finished chunk is skipped,
@@ -452,7 +453,7 @@ def test_dask_backend_errors_are_clear(tmp_path, monkeypatch, capsys):
     assert "need --backend processes or dask" in capsys.readouterr().err
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_dask_scheduler_address(full_run, tmp_path):
     """``--scheduler ADDRESS``: the two chunks run on an existing 2-worker cluster (one per worker
     process, in parallel); results equal the serial run."""

@@ -108,7 +108,7 @@ def test_cli_sensitivity_config_errors(tmp_path, capsys):
     assert "low < high" in capsys.readouterr().err
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_sensitivity_sobol_on_the_neck_model(tmp_path):
     import pandas as pd
 
