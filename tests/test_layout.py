@@ -37,7 +37,7 @@ LAYERS = {
 PRIVATE_ALLOWED = {("neckjax.solvers.choice", "from neckjax.solvers.rosenbrock import _Rodas")}
 MAX_LINES = 500
 #: modules allowed over MAX_LINES until they are split (this list only shrinks)
-OVERSIZED = {"experiments/files.py"}
+OVERSIZED: set[str] = set()
 
 
 def modules(root: Path = PKG) -> dict[str, Path]:

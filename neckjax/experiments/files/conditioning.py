@@ -1,0 +1,94 @@
+"""Conditioning of the T1 input: the ``[input]`` section, resampling, CFC filter and zero offset.
+
+Samples outside ``[drop_before, drop_after]`` are dropped, every input is interpolated onto the
+``ax`` time base, then onto a uniform grid of step ``dt`` from 0 to ``min(last sample, t_end)``,
+SAE J211 CFC filtered (:func:`neckjax.experiments.signal.cfc_filter`) and, with
+``zero_offset = "first"``, shifted so that the filtered input is exactly 0 at t = 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from neckjax.experiments.files.sources import Source
+from neckjax.experiments.files.types import file_error
+
+
+def prepare_pulse(t, ax, az=None, theta=None, *, name, source, dt=1e-4, cfc=60,
+                  zero_offset="first", t_end=None):
+    """Resample onto a ``dt`` grid from 0 [s] up to ``min(t[-1], t_end)``, CFC filter, shift to 0
+    at t = 0 (``zero_offset="first"``), and build a :class:`~neckjax.simulation.pulse.Pulse`."""
+    from neckjax.simulation.pulse import Pulse
+    from neckjax.experiments.signal import cfc_filter
+
+    t = np.asarray(t, float)
+    t_stop = t[-1] if t_end is None else min(t[-1], t_end)
+    grid = np.arange(int(np.floor(t_stop / dt + 1e-9)) + 1) * dt
+
+    def prep(y):
+        if y is None:
+            return None
+        y = np.interp(grid, t, y)
+        return y if cfc in (None, "none") else cfc_filter(y, cfc, dt=dt)
+
+    ax_f, az_f, th_f = prep(ax), prep(az), prep(theta)
+    if zero_offset == "first":  # the data start at rest: the filtered input is exactly 0 at t = 0
+        for a in (ax_f, az_f, th_f):
+            if a is not None:
+                a -= a[0]
+    return Pulse.from_arrays(grid, ax_f, az_f, th_f, name=name, source=source)
+
+
+INPUT_KEYS = {"dt", "cfc", "zero_offset", "drop_before", "drop_after", "t_end", "ax", "az",
+              "theta"}
+
+
+def read_input(raw, src, base, name):
+    """The T1 input pulse of an experiment file's ``[input]`` section (sources in lab axes)."""
+    inp = raw.get("input")
+    if not isinstance(inp, dict):
+        raise file_error(src, "input", "missing [input] section (the T1 input pulse)")
+    extra = set(inp) - INPUT_KEYS
+    if extra:
+        raise file_error(src, f"input.{sorted(extra)[0]}",
+                         f"unknown key; known: {sorted(INPUT_KEYS)}")
+    for k in ("dt", "cfc", "zero_offset", "ax"):
+        if k not in inp:
+            raise file_error(src, f"input.{k}", "missing (no default)")
+    dt = inp["dt"]
+    if not isinstance(dt, (int, float)) or not 0 < dt <= 1e-2:
+        raise file_error(src, "input.dt", f"resampling step in s, 0 < dt <= 0.01, got {dt!r}")
+    if inp["cfc"] not in (60, 180, 600, 1000, "none", "header"):
+        raise file_error(src, "input.cfc", f"SAE J211 class 60, 180, 600, 1000, 'none' or 'header' "
+                         f"(ISO-MME: the class in the ax channel's header), got {inp['cfc']!r}")
+    if inp["zero_offset"] not in ("first", "none"):
+        raise file_error(src, "input.zero_offset", f"'first' or 'none', got {inp['zero_offset']!r}")
+    q = {"ax": "acceleration", "az": "acceleration", "theta": "angle"}
+    srcs = {k: Source(inp[k], src=src, where=f"input.{k}", base=base, quantity=q[k],
+                      frames=("lab",), guard_deg=k == "theta") for k in q if k in inp}
+    t, ax = srcs["ax"].curve()
+    lo, hi = inp.get("drop_before"), inp.get("drop_after")
+    keep = np.ones(t.shape, bool)
+    if lo is not None:
+        keep &= t >= lo
+    if hi is not None:
+        keep &= t <= hi
+    t0 = t
+    t = t[keep]
+    chans = {"ax": ax[keep]}
+    for k in ("az", "theta"):
+        if k in srcs:
+            tk, yk = srcs[k].curve()
+            chans[k] = np.interp(t0, tk, yk)[keep] if not (
+                tk.shape == t0.shape and np.array_equal(tk, t0)) else yk[keep]
+    if t.size < 2:
+        raise file_error(src, "input", "fewer than 2 samples left after drop_before/drop_after")
+    cfc = inp["cfc"]
+    if cfc == "header":
+        cfc = getattr(srcs["ax"], "cfc", None)
+        if cfc not in (60, 180, 600, 1000):
+            raise file_error(src, "input.cfc", f"'header' needs an ISO-MME ax channel whose header "
+                             f"states CFC 60/180/600/1000; got {cfc!r}")
+    return prepare_pulse(t, chans["ax"], chans.get("az"), chans.get("theta"), name=name,
+                         source=str(srcs["ax"].path()), dt=float(dt), cfc=cfc,
+                         zero_offset=inp["zero_offset"], t_end=inp.get("t_end"))

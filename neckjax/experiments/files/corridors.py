@@ -1,0 +1,55 @@
+"""Corridors of a target channel, from a corridor table of an experiment file.
+
+``kind = "mean_sd"``: mean ± k SD, from an ARCGen point-wise average file (``source``, in the model
+frame) or from the subject curves on their common grid; ``kind = "polygon"``: a closed polygon
+from one source curve; ``kind = "envelope"``: the envelope of the subject curves on their grid
+(:class:`neckjax.experiments.corridor.Corridor`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from neckjax.experiments.files.guards import check_relative
+from neckjax.experiments.files.types import file_error
+
+
+def build_corridor(co, *, source, src, where, quantity, model_frame, subjects):
+    """The :class:`~neckjax.experiments.corridor.Corridor` of the corridor table ``co`` of channel
+    ``where``; ``source(spec, key)`` builds a :class:`~.sources.Source` of the channel's quantity,
+    ``subjects`` is ``(grid or None, [y])`` of the subject curves, or None without subjects."""
+    from neckjax.experiments.corridor import Corridor
+
+    kind = co.get("kind") if isinstance(co, dict) else None
+    kind = co.get("kind") if isinstance(co, dict) else None
+    if kind == "mean_sd":
+        k = co.get("k")
+        if not isinstance(k, (int, float)) or k <= 0:
+            raise file_error(src, f"{where}.corridor.k", f"SD multiplier > 0, got {k!r}")
+        if "source" in co:
+            s = source(co["source"], "corridor.source")
+            if s.frame != model_frame:
+                raise file_error(src, f"{where}.corridor.source.frame",
+                                 f"a mean ± SD file must be in the model frame {model_frame!r}")
+            st = s.stats()
+            if model_frame == "T1" and quantity == "length":
+                check_relative(st.t, st.mean, s.label, "mean")
+            corr = Corridor.from_mean_sd(st.t, st.mean, st.sd, k=float(k))
+        else:
+            if subjects is None or subjects[0] is None:
+                raise file_error(src, f"{where}.corridor", "mean_sd without a source is computed "
+                                 "from the subjects: they need a grid")
+            y = np.stack(subjects[1])
+            corr = Corridor.from_mean_sd(subjects[0], y.mean(0), y.std(0, ddof=1), k=float(k))
+    elif kind == "polygon":
+        s = source(co.get("source"), "corridor.source")
+        t, y = s.curve()
+        corr = Corridor.from_polygon(t, y)
+    elif kind == "envelope":
+        if subjects is None or subjects[0] is None:
+            raise file_error(src, f"{where}.corridor", "an envelope needs subjects on a grid")
+        corr = Corridor.envelope(subjects[0], np.stack(subjects[1]))
+    else:
+        raise file_error(src, f"{where}.corridor.kind",
+                         f"'mean_sd', 'polygon' or 'envelope', got {kind!r}")
+    return corr
