@@ -179,9 +179,9 @@ def _tolerance_study(cfg, rtols, n, ref_rtol=1e-10, solver=None):
     crits = ("NIC", "Nij", "Nkm", "IVNIC")
 
     def solve(rtol, max_steps):
-        fn = pop.compiled_chunk_fn(m.model, m.law, m.limits, float(m.t_end), int(m.n_save),
-                                    float(rtol), float(rtol * ratio), int(max_steps), None,
-                                    solver)  # fmt: skip
+        run = cfg.run.replace(rtol=float(rtol), atol=float(rtol * ratio), max_steps=int(max_steps),
+                              **({} if solver is None else {"solver": solver}))
+        fn = pop.compiled_chunk_fn(run, float(m.t_end), int(m.n_save))
         t0 = time.perf_counter()
         out = {k: np.array(v) for k, v in fn(params, pulses).items()}
         t_first = time.perf_counter() - t0

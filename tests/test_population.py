@@ -313,34 +313,38 @@ def test_typed_config_object():
     cfg = pop.validate_config(TINY, source="tiny.toml")
     assert isinstance(cfg, pop.PopulationConfig) and cfg.source == "tiny.toml"
     assert cfg.study.n == 4 and cfg.model.t_end == 0.05 and cfg.crash.duration_range == (0.02, 0.04)
-    assert isinstance(cfg.occupant.male, pop.SexConfig) and cfg.solver.solver is None
+    assert isinstance(cfg.occupant.male, pop.SexConfig) and cfg.solver.solver == "rodas5p"
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.study.n = 5
-    # the resolved dictionary round-trips, and leaves out an unset solver name (old hashes hold)
+    # the resolved dictionary round-trips, and leaves out the run keys added later while they
+    # are at their default (old run directories keep their hash)
     d = cfg.to_dict()
     assert "solver" not in d["solver"] and d["female"]["stature_range"] == [1.40, 1.90]
+    assert not {"gravity", "muscles"} & set(d["model"]) and "dt0" not in d["solver"]
     raw = {k: v for k, v in d.items() if k not in ("male", "female")}
     raw["occupant"] = {**d["occupant"], "male": d["male"], "female": d["female"]}
     assert pop.validate_config(raw) == cfg.replace(source="config")
-    named = cfg.replace(solver={"solver": "rodas5p"})
-    assert named.solver.solver == "rodas5p" and named.to_dict()["solver"]["solver"] == "rodas5p"
+    assert cfg.replace(solver={"solver": "rodas5p"}).hash == cfg.hash  # the default, named
+    named = cfg.replace(solver={"solver": "rodas4"}, model={"muscles": "reflex"})
+    assert named.solver.solver == "rodas4" and named.to_dict()["solver"]["solver"] == "rodas4"
+    assert named.run.muscles == "reflex" and named.to_dict()["model"]["muscles"] == "reflex"
     assert named.hash != cfg.hash and cfg.replace(study={"n": 4}).hash == cfg.hash
     # wrong types name the file and the key instead of failing later in a comparison
     for raw, match in (({"occupant": {"female_fraction": "half"}}, "occupant.female_fraction must be a finite number"),
                        ({"model": {"t_end": "0.3"}}, r"model.t_end must be a finite number \[s\]"),
                        ({"crash": {"delta_v_range": [1.0, "8"]}}, r"crash.delta_v_range must be a \[min, max\] pair \[m/s\]"),
-                       ({"solver": {"solver": 5}}, "solver.solver must be a solver name"),
+                       ({"solver": {"solver": 5}}, r"solver.solver must be one of \['rodas5p'"),
                        ({"solver": {"rtol": True}}, "solver.rtol must be a finite number"),
                        ({"model": {"model": "3dof"}}, "model.model must be one of")):  # fmt: skip
         with pytest.raises(ValueError, match="^tiny.toml: " + match):
             pop.validate_config({**TINY, **raw}, source="tiny.toml")
 
 
-def test_solver_name_reaches_simulate(monkeypatch):
-    """``solver.solver`` is passed to ``simulate(solver=NAME)``; without it ``solver`` is not passed."""
-    import jax
-
+def test_run_config_reaches_simulate(monkeypatch):
+    """The study's RunConfig (solver name included) is what the chunk passes to ``simulate``, for
+    the first pass and, with tighter tolerances, for the retry."""
     import neckjax.simulation.simulate
+    from neckjax.simulation.config import RunConfig
 
     seen = []
 
@@ -356,17 +360,19 @@ def test_solver_name_reaches_simulate(monkeypatch):
     m = pop.sample(cfg)
     params = pop.member_params(pop.nominal_params(cfg), m, cfg, [0, 1])
     pulses = pop.member_pulses(m, cfg, [0, 1])
-    for name in ("rodas5p", None):
-        fn = pop.compiled_chunk_fn.__wrapped__("1dof", "camacho", "smooth", 0.05, 26, 1e-6, 1e-8,
-                                                100, None, name)  # fmt: skip
-        with pytest.raises(Traced):
-            fn(params, pulses)
-        assert seen[-1].get("solver", "not passed") == (name or "not passed")
+    run = RunConfig(solver="rodas4", max_steps=100)
+    fn = pop.compiled_chunk_fn.__wrapped__(run, 0.05, 26)
+    with pytest.raises(Traced):
+        fn(params, pulses)
+    assert seen[-1]["config"] == run
     calls = []
     monkeypatch.setattr(batch, "compiled_chunk_fn", lambda *a: calls.append(a))
-    pop.ChunkRunner(cfg.replace(solver={"solver": "rodas5p"}))
-    assert [c[-1] for c in calls] == ["rodas5p", "rodas5p"]  # first pass and retry
-    del jax
+    named = cfg.replace(solver={"solver": "rodas4"})
+    pop.ChunkRunner(named)
+    so = named.solver
+    assert [c[0] for c in calls] == [named.run, named.run.replace(  # first pass and retry
+        rtol=so.rtol * so.retry_rtol_factor, atol=so.atol * so.retry_rtol_factor,
+        max_steps=so.retry_max_steps)]
 
 
 def test_chunks_group_similar_delta_v_and_cover_every_member_once():

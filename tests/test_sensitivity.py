@@ -102,10 +102,10 @@ def test_cli_sensitivity_config_errors(tmp_path, capsys):
     assert "unknown factor 'neck_length'" in capsys.readouterr().err
     cfg.write_text("[gradients]\ncase = 'rear-32kmh'\ntend = 0.1\n")
     assert main(["sensitivity", str(cfg), "--out", str(tmp_path / "o")]) == 2
-    assert "unknown key(s) in [gradients]: ['tend']" in capsys.readouterr().err
+    assert "unknown key 'tend' in [gradients]; expected one of" in capsys.readouterr().err
     cfg.write_text("[sobol]\nn = 4\n[sobol.factors]\nhead_mass = [6.0, 3.5]\n")
     assert main(["sensitivity", str(cfg), "--out", str(tmp_path / "o")]) == 2
-    assert "low < high" in capsys.readouterr().err
+    assert "sobol.factors.head_mass must be a [min, max] pair with min < max [kg]" in capsys.readouterr().err
 
 
 @pytest.mark.e2e

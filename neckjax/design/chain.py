@@ -20,6 +20,7 @@ from neckjax.design.absorber import ABSORBER_OPTIONS, CrushCurve, crush_curve
 from neckjax.design.seat import SeatResponse, rigid_response, seat_pulse, seat_response
 from neckjax.frustum.params import CrushOptions, FrustumDesign
 from neckjax.model.params import NeckParams
+from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig
 from neckjax.simulation.pulse import Pulse
 from neckjax.simulation.simulate import Response, simulate
 
@@ -27,6 +28,7 @@ __all__ = ["ChainOptions", "Evaluation", "evaluate", "evaluate_rigid", "neck_cri
 
 #: criteria reported by :func:`evaluate` (NIC [m²/s²], Nij [-], Nkm [-])
 CRITERIA = ("NIC", "Nij", "Nkm")
+_RUN = FORMAT_DEFAULTS["design"]  #: the neck's run configuration unless told otherwise
 
 
 class ChainOptions(eqx.Module):
@@ -34,31 +36,41 @@ class ChainOptions(eqx.Module):
 
     Attributes:
         force_model, n_cells, opts: crush curve (:func:`neckjax.design.absorber.crush_curve`).
-        model, law, limits: neck model options of :func:`neckjax.simulate`.
+        model, law, limits, gravity, muscles, solver, rtol, atol, dt0, max_steps: the neck's
+            :class:`~neckjax.simulation.config.RunConfig` fields (:attr:`run`), defaults
+            ``FORMAT_DEFAULTS["design"]`` (rtol 1e-4, atol 1e-6, else the RunConfig defaults).
         t_end: end of the neck simulation [s]; all criteria are taken over ``[0, t_end]``
             (NIC over ``nic_window`` within it).
         n_save: saved samples of the neck response over ``[0, t_end]``.
-        rtol, atol: neck ODE tolerances. solver: ``None`` = ``simulate``'s default.
         nic_window: NIC window [s] (Boström: the first 150 ms).
         temperature: ``None`` = exact maxima over time; ``T > 0``: smooth log-sum-exp maxima
             (``neckjax.metrics.injury.smooth_max``), an upper bound within ``T log n``.
-        max_steps: neck ODE step limit.
     """
 
     force_model: str = eqx.field(static=True, default="mean")
     n_cells: int = eqx.field(static=True, default=160)
     opts: CrushOptions = eqx.field(static=True, default=ABSORBER_OPTIONS)
-    model: str = eqx.field(static=True, default="1dof")
-    law: str = eqx.field(static=True, default="camacho")
-    limits: str = eqx.field(static=True, default="smooth")
+    model: str = eqx.field(static=True, default=_RUN.model)
+    law: str = eqx.field(static=True, default=_RUN.law)
+    limits: str = eqx.field(static=True, default=_RUN.limits)
     t_end: float = eqx.field(static=True, default=0.15)
     n_save: int = eqx.field(static=True, default=301)
-    rtol: float = eqx.field(static=True, default=1e-5)
-    atol: float = eqx.field(static=True, default=1e-7)
-    solver: object = eqx.field(static=True, default=None)
+    rtol: float = eqx.field(static=True, default=_RUN.rtol)
+    atol: float = eqx.field(static=True, default=_RUN.atol)
+    solver: str = eqx.field(static=True, default=_RUN.solver)
     nic_window: tuple[float, float] = eqx.field(static=True, default=(0.0, 0.150))
     temperature: float | None = eqx.field(static=True, default=None)
-    max_steps: int = eqx.field(static=True, default=16384)
+    max_steps: int = eqx.field(static=True, default=_RUN.max_steps)
+    gravity: bool = eqx.field(static=True, default=_RUN.gravity)
+    muscles: str = eqx.field(static=True, default=_RUN.muscles)
+    dt0: float = eqx.field(static=True, default=_RUN.dt0)
+
+    @property
+    def run(self) -> RunConfig:
+        """The neck's run configuration (validated; recorded in ``neckjax design``'s summary)."""
+        return RunConfig(model=self.model, law=self.law, limits=self.limits, gravity=self.gravity,
+                         muscles=self.muscles, solver=self.solver, rtol=self.rtol, atol=self.atol,
+                         dt0=self.dt0, max_steps=self.max_steps)
 
 
 _DEFAULT = ChainOptions()
@@ -77,11 +89,7 @@ class Evaluation(NamedTuple):
 def neck_criteria(params: NeckParams, vehicle: Pulse, seat: SeatResponse, o: ChainOptions):
     """Neck response to the seat acceleration (the T1 pulse) and its NIC, Nij, Nkm maxima."""
     pulse = seat_pulse(vehicle, seat.a_seat)
-    resp = simulate(
-        params, pulse, model=o.model, law=o.law, limits=o.limits, t_end=o.t_end,
-        n_save=o.n_save, rtol=o.rtol, atol=o.atol, solver=o.solver, max_steps=o.max_steps,
-        throw=False,
-    )  # fmt: skip
+    resp = simulate(params, pulse, config=o.run, t_end=o.t_end, n_save=o.n_save, throw=False)
     t = o.temperature
     crit = {
         "NIC": injury.nic(resp, window=o.nic_window, temperature=t),

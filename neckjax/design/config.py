@@ -45,17 +45,19 @@ and ``[absorber]`` is optional, every key has the default shown)::
     seed = 0
 
     [neck]
-    params = "sagittal"      # or a params.json written by `neckjax simulate`/`fit`
-    model = "1dof"
+    params = "sagittal"      # or a params.json written by `neckjax simulate`/`fit`; its "run"
+                             # block is the neck's run configuration unless a key below is given
     t_end = 0.15             # [s]
+    # the RunConfig keys (neckjax.simulation.config): model, law, limits, gravity, muscles,
+    # solver, rtol, atol, dt0, max_steps; defaults FORMAT_DEFAULTS["design"]:
     rtol = 1e-4
     atol = 1e-6
-    solver = "default"       # or a solver name accepted by neckjax.simulate(solver=...)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -66,6 +68,8 @@ from neckjax.design.chain import ChainOptions
 from neckjax.design.optimize import DESIGN_VARIABLES, DesignSpace
 from neckjax.frustum.design import foam_density
 from neckjax.frustum.params import ENGINEERING_UNITS, FrustumDesign
+from neckjax.simulation.config import FIELDS as RUN_FIELDS
+from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
 
 __all__ = ["DesignConfig", "load_config", "DEFAULT_CONFIG"]
 
@@ -77,8 +81,7 @@ _SEAT = {"mass": ("kg", 75.0), "stroke_available": ("mm", 100.0),
 _ABSORBER_EXTRA = {"n_absorbers": 1, "mass_budget": 1.0, "force_model": "mean"}
 _OBJECTIVE = {"NIC": 1.0, "Nij": 0.0, "Nkm": 0.0, "penalty": 100.0}
 _OPTIMISER = {"n_start": 6, "n_local": 1, "steps": 15, "learning_rate": 0.1, "seed": 0}
-_NECK = {"params": "sagittal", "model": "1dof", "t_end": 0.15, "rtol": 1e-4, "atol": 1e-6,
-         "solver": "default"}  # fmt: skip
+_NECK = {"params": "sagittal", "t_end": 0.15}  # + the RunConfig fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -241,7 +244,7 @@ def load_config(path: str | Path) -> DesignConfig:
     if ov["n_local"] > ov["n_start"] + 1:
         raise ValueError(f"{path}: [optimiser].n_local must be <= n_start + 1, got {ov['n_local']}")
 
-    nk = _table(path, data, "neck", _NECK)
+    nk = _table(path, data, "neck", list(_NECK) + list(RUN_FIELDS))
     pname = nk.get("params", "sagittal")
     if not isinstance(pname, str):
         raise ValueError(f"{path}: [neck].params must be 'sagittal' or a params.json file name")
@@ -252,30 +255,24 @@ def load_config(path: str | Path) -> DesignConfig:
         if not pf.exists():
             raise FileNotFoundError(f"{path}: [neck].params file not found: {pf}")
         params = load_params(pf)
-    model = nk.get("model", "1dof")
-    if model not in ("1dof", "2dof"):
-        raise ValueError(f"{path}: [neck].model must be '1dof' or '2dof', got {model!r}")
     t_end = _num(path, "neck", "t_end", nk.get("t_end", 0.15), "s")
     if t_end > float(vehicle.t_last) + 1e-12:
         raise ValueError(f"{path}: [neck].t_end = {t_end} s is after the last pulse sample "
                          f"({float(vehicle.t_last):g} s)")  # fmt: skip
-    rtol = _num(path, "neck", "rtol", nk.get("rtol", 1e-4), "-", hi=1e-2)
-    atol = _num(path, "neck", "atol", nk.get("atol", 1e-6), "-", hi=1e-2)
-    solver = nk.get("solver", "default")
-    if not isinstance(solver, str):
-        raise ValueError(f"{path}: [neck].solver must be a solver name (string), got {solver!r}")
-    if solver != "default":
-        try:  # named solvers come with neckjax.solvers (issue 10); older versions take instances
-            import neckjax.solvers  # noqa: F401
-        except ImportError:
-            raise ValueError(
-                f"{path}: [neck].solver = {solver!r}: this neckjax takes no solver names; "
-                "leave the key out (default solver)"
-            ) from None
+    base = FORMAT_DEFAULTS["design"]
+    if pname != "sagittal":  # a parameter set written by neckjax carries its run configuration
+        from neckjax.simulation.config import read_record
+
+        notes: list[str] = []
+        rec = read_record(pf)
+        if rec:
+            base = RunConfig.from_record(rec, str(pf), base=base, notes=notes)
+        for n in notes:  # an older file: the fields it lacks, and the value used instead
+            print(f"neckjax design: note: {n}", file=sys.stderr)
+    run = parse_table(str(path), "neck", nk, base=base)
     opts = ChainOptions(
-        force_model=fm, model=model, t_end=t_end, n_save=round(t_end / 5e-4) + 1,
-        rtol=rtol, atol=atol, nic_window=(0.0, min(0.150, t_end)),
-        solver=None if solver == "default" else solver,
+        force_model=fm, t_end=t_end, n_save=round(t_end / 5e-4) + 1,
+        nic_window=(0.0, min(0.150, t_end)), **run.simulate_kwargs(),
     )  # fmt: skip
     return DesignConfig(
         str(path), vname, vehicle, pname, params, sv["mass"], sv["stroke_available"] * 1e-3,

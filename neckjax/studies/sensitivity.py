@@ -184,13 +184,14 @@ NECK_FACTORS = {
 }
 
 
-def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rtol: float = 1e-6,
-               atol: float = 1e-8, max_steps: int = 16384, defaults=None,
-               temperature: float | None = None) -> Callable:  # fmt: skip
+def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, config=None,
+               defaults=None, temperature: float | None = None, **run) -> Callable:  # fmt: skip
     """A function (m, D) -> dict of (m,) criteria for the factors ``names`` (see
     :data:`NECK_FACTORS`); factors not in ``names`` take ``defaults`` (thesis rear 32 km/h: 4.7 kg,
     scales 1, Δv 5 m/s over 100 ms). Members the solver failed on come back as NaN. ``temperature``:
     smooth maxima in the criteria as in :func:`criterion_gradients` (None: exact maxima).
+    ``config``: the :class:`~neckjax.simulation.config.RunConfig` of the solves (default
+    ``RunConfig()``); ``run`` keywords (``rtol=...``, ``max_steps=...``) replace its fields.
 
     The function is one jitted ``vmap``, compiled once per number of rows: call it with the same
     number of rows (pad) to reuse the compiled program."""
@@ -204,9 +205,11 @@ def neck_model(names, nominal=None, *, t_end: float = 0.3, n_save: int = 151, rt
     base = {"head_mass": 4.7, "stiffness_scale": 1.0, "damping_scale": 1.0, "delta_v": 5.0,
             "duration": 0.100, **(defaults or {})}  # fmt: skip
     nominal = sagittal() if nominal is None else nominal
-    fn = pop.compiled_chunk_fn("1dof", "camacho", "smooth", float(t_end), int(n_save),
-                                float(rtol), float(atol), int(max_steps),
-                                None if temperature is None else float(temperature))  # fmt: skip
+    from neckjax.simulation.config import RunConfig
+
+    cfg = (RunConfig() if config is None else config).replace(**run)
+    fn = pop.compiled_chunk_fn(cfg, float(t_end), int(n_save),
+                               None if temperature is None else float(temperature))
 
     def model(X):
         import jax

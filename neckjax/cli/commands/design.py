@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import sys
 import time
 from pathlib import Path
 
@@ -25,6 +26,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, help="output folder")
     parser.add_argument("--no-optimise", action="store_true", help="only evaluate the start design")
     parser.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    from neckjax.simulation import config
+
+    # the neck's run configuration: [neck] of CONFIG (or its params file's record), then these
+    config.add_arguments(parser, defaults=config.FORMAT_DEFAULTS["design"])
 
 
 from neckjax.cli.commands.frustum import rows_csv  # noqa: E402  (one CSV-of-rows writer)
@@ -51,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
     from neckjax.core.version import __version__
     from neckjax.metrics import injury
+    from neckjax.simulation import records
     from neckjax.core.atomic import savefig, write_json, write_text
     from neckjax.design.chain import CRITERIA, evaluate, evaluate_rigid
     from neckjax.design.config import DEFAULT_CONFIG, load_config
@@ -61,6 +67,17 @@ def run(args: argparse.Namespace) -> int:
         print("neckjax design: no --out given; results are printed only")
     t_start = time.perf_counter()
     o = cfg.options
+    from neckjax.simulation import config
+
+    flags = config.from_args(args)
+    for k, v in flags.items():
+        if getattr(o.run, k) != v:
+            print(f"neckjax design: --{k.replace('_', '-')} {v} overrides {cfg.source} "
+                  f"([neck] {k} = {getattr(o.run, k)!r})", file=sys.stderr)
+    if flags:
+        import dataclasses
+
+        o = dataclasses.replace(o, **o.run.replace(**flags).simulate_kwargs())
     rigid = eqx.filter_jit(evaluate_rigid)(cfg.vehicle, cfg.params, cfg.seat_mass, o)
     ref = {c: float(rigid.criteria[c]) for c in CRITERIA}
     print(f"design ({cfg.source}): vehicle {cfg.vehicle_name}, seat {cfg.seat_mass:g} kg, "
@@ -141,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
             optimisation_first_value_and_grad_s=None if res is None else res.compile_s,
             command_wall_s=total_s, note="wall times on the machine that ran the command",
         ),
+        run=records.block(command="design", source=cfg.source, plane=cfg.params.plane,
+                          config=o.run),
         optimiser=cfg.optimiser, multistart=None if res is None else res.starts,
         neckjax_version=__version__,
     )  # fmt: skip

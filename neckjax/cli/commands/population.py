@@ -25,9 +25,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, metavar="CONFIG.toml", help="population study configuration")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="run directory")
     p.add_argument("--n", type=int, metavar="N", help="override study.n (members)")
-    p.add_argument("--solver", metavar="NAME",
-                   help="override solver.solver: the ODE solver by name, passed to simulate "
-                        "(default: the study's, else simulate's default)")  # fmt: skip
     p.add_argument("--max-chunks", type=int, metavar="K",
                    help="stop after computing K new chunks (resume later)")  # fmt: skip
     p.add_argument("--backend", choices=("auto", "serial", "processes", "dask"), default="auto",
@@ -43,6 +40,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true",
                    help="no progress output (default: a bar on a terminal, else a line per chunk)")
     p.add_argument("--no-plots", action="store_true", help="no distributions.png")
+    from neckjax.simulation import config
+
+    # override the run keys of [model] (model ... muscles) and [solver] (solver ... max_steps)
+    config.add_arguments(p, defaults=config.FORMAT_DEFAULTS["population"])
 
 
 def run(args) -> int:
@@ -52,8 +53,18 @@ def run(args) -> int:
     cfg = pop.load_config(args.config)
     if args.n is not None:
         cfg = cfg.replace(study={"n": args.n})
-    if args.solver is not None:
-        cfg = cfg.replace(source=f"{args.config} (--solver)", solver={"solver": args.solver})
+    from neckjax.simulation import config, records
+
+    flags = config.from_args(args)
+    if flags:  # part of the configuration (and its hash): a run directory of other flags is refused
+        for k, v in flags.items():
+            if getattr(cfg.run, k) != v:
+                sec = "model" if k in pop.MODEL_RUN_KEYS else "solver"
+                print(f"neckjax population: --{k.replace('_', '-')} {v} overrides {args.config} "
+                      f"({sec}.{k} = {getattr(cfg.run, k)!r})", file=sys.stderr)
+        cfg = cfg.replace(source=f"{args.config} (flags)",
+                          model={k: v for k, v in flags.items() if k in pop.MODEL_RUN_KEYS},
+                          solver={k: v for k, v in flags.items() if k in pop.SOLVER_RUN_KEYS})
     backend = "dask" if args.scheduler and args.backend == "auto" else args.backend
     if backend == "serial" and (args.scheduler or args.workers is not None):
         raise ValueError("--scheduler and --workers need --backend processes or dask")
@@ -77,6 +88,8 @@ def run(args) -> int:
     with atomic_path(args.out / "results.parquet") as tmp:
         df.to_parquet(tmp, index=False)
     summary = pop.summarise(df)
+    summary["run"] = records.block(command="population", source=str(args.config),
+                                   plane=pop.nominal_params(cfg).plane, config=cfg.run)
     write_json(args.out / "summary.json", summary)
     if not args.no_plots:
         from neckjax.core.atomic import savefig

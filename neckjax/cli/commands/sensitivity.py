@@ -23,14 +23,34 @@ folder removes the files an earlier ``sensitivity`` listed there and did not wri
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import numpy as np
 
-_KEYS = {
-    "gradients": {"case", "t_end", "criteria", "temperature", "max_steps"},
-    "sobol": {"n", "seed", "batch_size", "t_end", "factors"},
-}
+def _specs():
+    """The keys of each section (neckjax.core.schema specs; [model] is the RunConfig)."""
+    from neckjax.core.schema import Spec
+    from neckjax.simulation.cases import CASE_NAMES
+    from neckjax.simulation.config import SPECS
+    from neckjax.studies.sensitivity import MAIN_CRITERIA
+
+    return {
+        "model": SPECS,
+        "gradients": {
+            "case": Spec("choice", "", "rear-32kmh", choices=tuple(CASE_NAMES)),
+            "t_end": Spec("float", "s", None, lo=0.0, lo_open=True, hi=2.0, nullable=True),
+            "criteria": Spec("list[str]", "", list(MAIN_CRITERIA)),
+            "temperature": Spec("float", "criterion units", 0.01, lo=0.0, lo_open=True,
+                                nullable=True),
+        },
+        "sobol": {
+            "n": Spec("int", "-", 64, lo=2), "seed": Spec("int", "-", 0, lo=0),
+            "batch_size": Spec("int", "-", 32, lo=1),
+            "t_end": Spec("float", "s", 0.3, lo=0.0, lo_open=True, hi=2.0),
+            "factors": Spec("table", "", {}),
+        },
+    }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,30 +61,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "sensitivity run there that this run does not write are removed")  # fmt: skip
     p.add_argument("--no-plots", action="store_true",
                    help="write no tornado.png / sobol.png (default: write them)")
+    from neckjax.simulation import config
+
+    # override the [model] run keys of CONFIG
+    config.add_arguments(p, defaults=config.FORMAT_DEFAULTS["sensitivity"])
 
 
 def load(path: Path) -> dict:
+    """The validated study: ``{"model": RunConfig fields, "gradients": {...}, "sobol": {...}}``
+    (sections the file leaves out are absent, except ``model``, which takes the defaults)."""
+    from neckjax.core import schema
     from neckjax.core.resources import read_toml
+    from neckjax.simulation.config import FORMAT_DEFAULTS, parse_table
 
-    cfg = read_toml(path, "sensitivity config")
-    bad = sorted(set(cfg) - set(_KEYS))
-    if bad or not cfg:
-        raise ValueError(f"{path}: expected sections {sorted(_KEYS)}, got unknown {bad}")
-    for sec, keys in _KEYS.items():
-        extra = sorted(set(cfg.get(sec, {})) - keys)
-        if extra:
-            raise ValueError(f"{path}: unknown key(s) in [{sec}]: {extra}; expected {sorted(keys)}")
+    raw = read_toml(path, "sensitivity config")
+    specs = _specs()
+    bad = sorted(set(raw) - set(specs))
+    if bad or not (set(raw) - {"model"}):
+        raise ValueError(f"{path}: expected sections {sorted(specs)} (gradients and/or sobol), "
+                         f"got unknown {bad}")
+    cfg = {"model": parse_table(str(path), "model", schema.parse(
+        str(path), "model", raw.get("model", {}), specs["model"], fill=False),
+        base=FORMAT_DEFAULTS["sensitivity"]).to_record()}
+    for sec in ("gradients", "sobol"):
+        if sec in raw:
+            cfg[sec] = schema.parse(str(path), sec, raw[sec], specs[sec])
     if "sobol" in cfg:
         from neckjax.studies.sensitivity import NECK_FACTORS
 
-        f = cfg["sobol"].get("factors", {})
+        f = cfg["sobol"]["factors"]
         if not f:
             raise ValueError(f"{path}: [sobol.factors] needs at least one factor")
         for name, b in f.items():
             if name not in NECK_FACTORS:
                 raise ValueError(f"{path}: unknown factor {name!r}; expected {sorted(NECK_FACTORS)}")
-            if not (isinstance(b, list) and len(b) == 2 and b[0] < b[1]):
-                raise ValueError(f"{path}: factor {name!r} needs [low, high] with low < high")
+            unit = NECK_FACTORS[name][0]
+            f[name] = list(schema.check(f"{path}: sobol.factors.{name}",
+                                        schema.Spec("pair", unit), b))
     return cfg
 
 
@@ -79,18 +112,30 @@ def run(args) -> int:
 
     check_out_dir(args.out)
     cfg = load(args.config)
+    from neckjax.simulation import config as run_config
+
+    for k, v in run_config.from_args(args).items():
+        if cfg["model"][k] != v:
+            print(f"neckjax sensitivity: --{k.replace('_', '-')} {v} overrides {args.config} "
+                  f"(model.{k} = {cfg['model'][k]!r})", file=sys.stderr)
+        cfg["model"][k] = v
     out: Path = args.out
     files = Outputs(out, "sensitivity")
     atomic_path, savefig = files.atomic, files.savefig
-    summary: dict = {"config": cfg, "neckjax": __version__}
+    from neckjax.simulation import records
+    from neckjax.simulation.config import RunConfig
+
+    run = RunConfig(**cfg["model"])
+    summary: dict = {"config": cfg, "neckjax": __version__,
+                     "run": records.block(command="sensitivity", source=str(args.config),
+                                          plane="sagittal", config=run)}
     if "gradients" in cfg:
         g = cfg["gradients"]
-        case = builtin(g.get("case", "rear-32kmh"))
+        case = builtin(g["case"])
         params = with_head_mass(sagittal(), case.head_mass)
         values, grads = sens.criterion_gradients(
-            params, case.pulse, names=tuple(g.get("criteria", sens.MAIN_CRITERIA)),
-            temperature=g.get("temperature", 0.01), t_end=g.get("t_end", case.t_end),
-            max_steps=g.get("max_steps", 16384),
+            params, case.pulse, names=tuple(g["criteria"]), temperature=g["temperature"],
+            t_end=case.t_end if g["t_end"] is None else g["t_end"], config=run,
         )  # fmt: skip
         table = sens.elasticity_table(values, grads, params)
         with atomic_path("elasticities.csv") as tmp:
@@ -102,9 +147,9 @@ def run(args) -> int:
         s = cfg["sobol"]
         names = list(s["factors"])
         problem = {"names": names, "bounds": [s["factors"][k] for k in names]}
-        model = sens.neck_model(names, t_end=s.get("t_end", 0.3))
-        res = sens.sobol_indices(model, problem, int(s.get("n", 64)), seed=int(s.get("seed", 0)),
-                                 batch_size=int(s.get("batch_size", 32)))  # fmt: skip
+        model = sens.neck_model(names, t_end=s["t_end"], config=run)
+        res = sens.sobol_indices(model, problem, s["n"], seed=s["seed"],
+                                 batch_size=s["batch_size"])  # fmt: skip
         rows = []
         for crit in sens.MAIN_CRITERIA:
             for i, name in enumerate(names):

@@ -37,6 +37,8 @@ from neckjax.studies.population.schema import (
     DEFAULTS,
     GROUP_BY,
     MASS_BOUNDS,
+    MODEL_RUN_KEYS,
+    SOLVER_RUN_KEYS,
     STATURE_BOUNDS,
     CrashConfig,
     ModelConfig,
@@ -56,7 +58,8 @@ from neckjax.studies.population.storage import CorruptChunkError, load_results, 
 from neckjax.studies.population.study import BACKENDS, run, summarise
 
 __all__ = [
-    "BACKENDS", "DEFAULTS", "GROUP_BY", "MASS_BOUNDS", "STATURE_BOUNDS", "STATUS", "ChunkRunner",
+    "BACKENDS", "DEFAULTS", "GROUP_BY", "MASS_BOUNDS", "MODEL_RUN_KEYS", "SOLVER_RUN_KEYS",
+    "STATURE_BOUNDS", "STATUS", "ChunkRunner",
     "CorruptChunkError", "CrashConfig", "MissingExtraError", "ModelConfig", "OccupantConfig",
     "PopulationConfig", "Progress", "SexConfig", "SolverConfig", "StudyConfig",
     "VariabilityConfig", "chunk_members", "compiled_chunk_fn", "config_hash",

@@ -19,6 +19,7 @@ import functools
 
 import numpy as np
 
+from neckjax.simulation.config import RunConfig
 from neckjax.studies.population.sampling import member_params, member_pulses
 from neckjax.studies.population.schema import PopulationConfig, nominal_params, validate_config
 
@@ -44,19 +45,18 @@ def predicted_cost(members: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def chunk_fn(cfg: PopulationConfig, rtol, atol, max_steps):
-    """A jitted vmapped function (params, pulses) -> dict of per-member criteria and solver stats."""
+    """A jitted vmapped function (params, pulses) -> dict of per-member criteria and solver stats,
+    for the study's run configuration with these tolerances and step budget."""
     m = cfg.model
-    return compiled_chunk_fn(m.model, m.law, m.limits, float(m.t_end), int(m.n_save), float(rtol),
-                              float(atol), int(max_steps), None, cfg.solver.solver)  # fmt: skip
+    run = cfg.run.replace(rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
+    return compiled_chunk_fn(run, float(m.t_end), int(m.n_save))
 
 
 @functools.lru_cache(maxsize=16)
-def compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps, temperature=None,
-                       solver=None):
-    # Cached on the static settings: a fresh closure would be a fresh jit cache (a recompile per
-    # run and per retry set-up). ``temperature``: smooth maxima in the criteria (None: exact; the
-    # population runs use None). ``solver``: passed to ``simulate(solver=...)`` when not None (a
-    # name such as "kvaerno5" / "rodas5p", or a diffrax solver); None: simulate's default.
+def compiled_chunk_fn(run: RunConfig, t_end, n_save, temperature=None):
+    # Cached on the static settings (a RunConfig is frozen and hashable): a fresh closure would be
+    # a fresh jit cache (a recompile per run and per retry set-up). ``temperature``: smooth maxima
+    # in the criteria (None: exact; the population runs use None).
     import equinox as eqx
     import jax
     import jax.numpy as jnp
@@ -64,11 +64,8 @@ def compiled_chunk_fn(model, law, limits, t_end, n_save, rtol, atol, max_steps, 
     from neckjax.metrics import injury
     from neckjax.simulation.simulate import simulate
 
-    extra = {} if solver is None else {"solver": solver}
-
     def one(p, pulse):
-        r = simulate(p, pulse, model=model, law=law, limits=limits, t_end=t_end, n_save=n_save,
-                     rtol=rtol, atol=atol, max_steps=max_steps, throw=False, **extra)  # fmt: skip
+        r = simulate(p, pulse, config=run, t_end=t_end, n_save=n_save, throw=False)
         out = injury.criteria(r, temperature=temperature)
         out["NIC_front"] = injury.nic(r, direction="front", temperature=temperature)
         out["head_rot_t1_max"] = jnp.max(r.head_rot_t1)

@@ -5,8 +5,9 @@ A study file has the sections ``study``, ``model``, ``occupant`` (with ``[occupa
 documents every key). :func:`validate_config` merges a parsed TOML table over :data:`DEFAULTS` and
 checks every key once; errors name the file and the key, and give the expected unit. The resolved
 configuration is frozen; :func:`config_hash` identifies it (with the nominal parameter values) in a
-run directory's ``config.json``. ``solver.solver`` (optional) names the ODE solver passed to
-``simulate(solver=NAME)``; without it ``simulate`` uses its default.
+run directory's ``config.json``. The run keys of ``[model]`` (model, law, limits, gravity,
+muscles) and ``[solver]`` (solver, rtol, atol, dt0, max_steps) are those of
+:class:`~neckjax.simulation.config.RunConfig`, checked by it (:attr:`PopulationConfig.run`).
 """
 
 from __future__ import annotations
@@ -19,13 +20,24 @@ import math
 from pathlib import Path
 from typing import Any
 
+from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
+
+#: The run configuration's fields (:class:`~neckjax.simulation.config.RunConfig`) and the table
+#: each lives in; their defaults are ``FORMAT_DEFAULTS["population"]`` (rtol 1e-5, atol 1e-7).
+_RUN = FORMAT_DEFAULTS["population"]
+MODEL_RUN_KEYS = ("model", "law", "limits", "gravity", "muscles")
+SOLVER_RUN_KEYS = ("solver", "rtol", "atol", "dt0", "max_steps")
+#: run keys added after run directories were first written: left out of the resolved dictionary
+#: (and so of the hash) while at their default, so those directories keep their hash
+_LATER_KEYS = {"model": ("gravity", "muscles"), "solver": ("solver", "dt0")}
+
 #: Defaults and the complete set of known keys (anything else is an error). The sex tables are
 #: ``[occupant.male]`` / ``[occupant.female]`` in the TOML file and top-level ``male`` / ``female``
 #: in the resolved dictionary (:meth:`PopulationConfig.to_dict`, ``config.json``).
 DEFAULTS: dict[str, dict[str, Any]] = {
     "study": {"name": "population", "seed": 0, "n": 100, "chunk_size": 25, "group_by": "cost"},
     "model": {
-        "nominal": "sagittal", "model": "1dof", "law": "camacho", "limits": "smooth",
+        "nominal": "sagittal", **{k: getattr(_RUN, k) for k in MODEL_RUN_KEYS},
         "t_end": 0.3, "n_save": 151,
     },  # fmt: skip
     "occupant": {
@@ -46,7 +58,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "rear_fraction": 1.0,
     },  # fmt: skip
     "solver": {
-        "solver": None, "rtol": 1e-5, "atol": 1e-7, "max_steps": 16384,
+        **{k: getattr(_RUN, k) for k in SOLVER_RUN_KEYS},
         "retry_rtol_factor": 0.1, "retry_max_steps": 65536,
     },  # fmt: skip
 }
@@ -94,6 +106,8 @@ class ModelConfig:
     limits: str  #: "smooth" | "stop" | "none"
     t_end: float  #: [s]
     n_save: int  #: save points over [0, t_end]
+    gravity: bool = _RUN.gravity
+    muscles: str = _RUN.muscles  #: "none" | "reflex"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,12 +138,13 @@ class CrashConfig:
 
 @dataclasses.dataclass(frozen=True)
 class SolverConfig:
-    solver: str | None  #: ``simulate(solver=...)`` by name; None: simulate's default
+    solver: str  #: ``simulate(solver=...)`` by name (neckjax.solvers.choice.SOLVERS)
     rtol: float
     atol: float
     max_steps: int
     retry_rtol_factor: float  #: failed members are rerun at rtol, atol x this ...
     retry_max_steps: int  #: ... with this step budget
+    dt0: float = _RUN.dt0  #: [s] first step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,8 +163,9 @@ class PopulationConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved dictionary (the layout of :data:`DEFAULTS`, written to ``config.json``).
-        ``solver.solver`` is left out while it is None, so run directories made before the key
-        existed keep their configuration hash."""
+        The run keys added later (``model.gravity``, ``model.muscles``, ``solver.solver``,
+        ``solver.dt0``) are left out while at their default, so run directories made before
+        they existed keep their configuration hash."""
         d = {sec: dataclasses.asdict(getattr(self, sec)) for sec in _TOP}
         for sex in _SEX_SECTIONS:
             d[sex] = d["occupant"].pop(sex)
@@ -157,9 +173,20 @@ class PopulationConfig:
             for k, v in sec.items():
                 if isinstance(v, tuple):
                     sec[k] = list(v)
-        if d["solver"]["solver"] is None:
-            del d["solver"]["solver"]
+        for sec, keys in _LATER_KEYS.items():
+            for k in keys:
+                if d[sec][k] == getattr(_RUN, k):
+                    del d[sec][k]
         return d
+
+    @property
+    def run(self) -> RunConfig:
+        """The run configuration of the members' solves (first pass; the retry tightens rtol,
+        atol and max_steps, :class:`~neckjax.studies.population.batch.ChunkRunner`)."""
+        m, so = self.model, self.solver
+        return RunConfig(model=m.model, law=m.law, limits=m.limits, gravity=m.gravity,
+                         muscles=m.muscles, solver=so.solver, rtol=so.rtol, atol=so.atol,
+                         dt0=so.dt0, max_steps=so.max_steps)
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.to_dict()[section]
@@ -220,15 +247,6 @@ def _choice(src: str, key: str, v, allowed) -> str:
     return v
 
 
-def _solver_names():
-    """Solver names ``simulate`` accepts, when the installed neckjax publishes them (else None)."""
-    try:
-        from neckjax.solvers.choice import SOLVERS
-    except ImportError:  # a neckjax without named solvers: simulate checks the name itself
-        return None
-    return tuple(SOLVERS)
-
-
 def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "config") -> PopulationConfig:
     """Merge ``raw`` (parsed TOML) over :data:`DEFAULTS` and check every key; returns a
     :class:`PopulationConfig`. A ``ValueError`` names ``source`` and the key for unknown keys, wrong
@@ -278,10 +296,10 @@ def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "confi
                          f"path, got {m['nominal']!r}")  # fmt: skip
     t_end = _number(src, "model.t_end", m["t_end"], "s", lo=0, lo_open=True, hi=2.0)
     n_save = _number(src, "model.n_save", m["n_save"], "-", lo=2, integer=True)
-    model = ModelConfig(m["nominal"], _choice(src, "model.model", m["model"], ("1dof", "2dof")),
-                        _choice(src, "model.law", m["law"], ("camacho", "thesis")),
-                        _choice(src, "model.limits", m["limits"], ("smooth", "stop", "none")),
-                        t_end, n_save)  # fmt: skip
+    run = parse_table(src, "model", m, base=_RUN, fields=MODEL_RUN_KEYS)
+    run = parse_table(src, "solver", cfg["solver"], base=run, fields=SOLVER_RUN_KEYS)
+    model = ModelConfig(m["nominal"], run.model, run.law, run.limits, t_end, n_save,
+                        gravity=run.gravity, muscles=run.muscles)
 
     o = cfg["occupant"]
     sexes = {}
@@ -314,21 +332,11 @@ def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "confi
                                                            cr["rear_fraction"], "-", lo=0, hi=1))
 
     so = cfg["solver"]
-    name = so["solver"]
-    if name is not None:
-        if not isinstance(name, str) or not name:
-            raise ValueError(f"{src}: solver.solver must be a solver name such as 'kvaerno5', "
-                             f"got {name!r}")  # fmt: skip
-        names = _solver_names()
-        if names is not None and name not in names:
-            raise ValueError(f"{src}: solver.solver must be one of {list(names)}, got {name!r}")
     solver = SolverConfig(
-        name,
-        _number(src, "solver.rtol", so["rtol"], "-", lo=0, lo_open=True, hi=0.1),
-        _number(src, "solver.atol", so["atol"], "state units", lo=0, lo_open=True),
-        _number(src, "solver.max_steps", so["max_steps"], "steps", lo=1, integer=True),
+        run.solver, run.rtol, run.atol, run.max_steps,
         _number(src, "solver.retry_rtol_factor", so["retry_rtol_factor"], "-", lo=0, lo_open=True),
         _number(src, "solver.retry_max_steps", so["retry_max_steps"], "steps", lo=1, integer=True),
+        dt0=run.dt0,
     )  # fmt: skip
     return PopulationConfig(study, model, occupant, variability, crash, solver, source=str(source))
 
