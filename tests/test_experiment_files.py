@@ -143,6 +143,33 @@ def test_wrong_quantity_unit_and_missing_sign(tmp_path):
         E.load(str(f))
 
 
+def test_formats_come_from_a_registry(tmp_path, monkeypatch):
+    """An unknown format is an error listing the registered ones; a reader registered under a new
+    name reads the sources of that format."""
+    from neckjax.experiments.files import ExperimentFileError, formats
+
+    monkeypatch.setattr(formats, "READERS", dict(formats.READERS))  # registrations stay local
+    deg = np.loadtxt(OWN / "sled.csv", delimiter=",", skiprows=2)[:, 3]
+    _csv(tmp_path, {"rot": np.radians(deg)})
+    f = _write(tmp_path, _rot_channel("rad"))
+    csv_rot = E.load(str(f)).channels["head_rot"].subjects[0][1]
+    text = f.read_text()
+    f.write_text(text.replace('format = "csv", time_column = "time_ms", columns',
+                              'format = "halved", time_column = "time_ms", columns'))
+    with pytest.raises(ExperimentFileError, match=r"subjects\.source\.format: unknown format 'halved'; "
+                       r"one of \('csv', 'lsdyna', 'arcgen', 'arcgen-avg', 'safer', 'isomme'\)"):
+        E.load(str(f))
+
+    @formats.register("halved")
+    def read_halved(source, path):
+        raw = formats.read_csv(source, path)
+        return formats.RawCurves(raw.ids, raw.t, [y / 2 for y in raw.y])
+
+    assert formats.registered()[-1] == "halved"
+    np.testing.assert_allclose(E.load(str(f)).channels["head_rot"].subjects[0][1], csv_rot / 2,
+                               rtol=1e-15)
+
+
 _DISP = """[[channels]]
 name = "head_x"
 response = "head_x"
