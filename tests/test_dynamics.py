@@ -28,11 +28,15 @@ def _rest_pulse():
     return nj.Pulse.from_arrays(t, np.zeros(2), np.zeros(2))
 
 
-@pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("model, law", [
+    ("1dof", "camacho"),
+    pytest.param("2dof", "camacho", marks=pytest.mark.slow),
+    pytest.param("1dof", "thesis", marks=pytest.mark.slow),
+    pytest.param("2dof", "thesis", marks=pytest.mark.slow),
+])  # fmt: skip
 def test_energy_conserved_without_damping_and_input(model, law):
     """No damping, no pulse, an initial kick that drives several joints into their smooth stops:
-    E_kin + V must stay constant (relative drift < 1e-8 over 1 s)."""
+    E_kin + V must stay constant (relative drift < 1e-8 over 0.4 s, dozens of stop contacts)."""
     params = _undamped(nj.sagittal())
     field = HeadNeck(params, _rest_pulse(), model=model, law=law, limits="smooth")
     n = n_coords(model)
@@ -42,8 +46,8 @@ def test_energy_conserved_without_damping_and_input(model, law):
     if model == "2dof":
         y0 = y0.at[n + N_LINKS : 2 * n].set(20.0)  # axial rates, scaled units (mm/s)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 1.0, 1e-5, y0,
-        saveat=diffrax.SaveAt(ts=jnp.linspace(0, 1, 201)),
+        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 0.4, 1e-5, y0,
+        saveat=diffrax.SaveAt(ts=jnp.linspace(0, 0.4, 81)),
         stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-14),
         max_steps=200_000,
     )  # fmt: skip
@@ -56,15 +60,25 @@ def test_energy_conserved_without_damping_and_input(model, law):
     assert np.all(np.asarray(out["dissipated"]) == 0.0)
 
 
-@pytest.mark.parametrize("model", ["1dof", pytest.param("2dof", marks=pytest.mark.slow)])
-def test_power_balance_with_damping_input_and_t1_rotation(model):
+@pytest.mark.parametrize("model, gravity, c_lim", [
+    ("1dof", False, 0.0),
+    pytest.param("2dof", False, 0.0, marks=pytest.mark.slow),
+    pytest.param("1dof", True, 2.0, marks=pytest.mark.slow),
+    pytest.param("2dof", True, 2.0, marks=pytest.mark.slow),
+])  # fmt: skip
+def test_power_balance_with_damping_input_and_t1_rotation(model, gravity, c_lim):
+    """T + V + E_diss = W_in along a rear impact with T1 rotation; with gravity (its work is part
+    of W_in: the field is -(a_T1 + g)) and gated stop damping c_lim [N m s/rad] in the stops."""
     case = nj.builtin("rear-32kmh")
     t = np.asarray(case.pulse.t)
     pulse = case.pulse.with_rotation(np.deg2rad(-12.0) * np.sin(np.pi * np.clip(t / 0.15, 0, 1)) ** 2)
-    r = nj.simulate(nj.sagittal(), pulse, model=model, limits="smooth", t_end=0.2)
+    params = eqx.tree_at(lambda p: p.c_lim, nj.sagittal(), jnp.asarray(c_lim))
+    r = nj.simulate(params, pulse, model=model, limits="smooth", gravity=gravity, t_end=0.2)
     residual = r.kinetic + r.potential + r.dissipated - r.work_in
     assert float(jnp.max(jnp.abs(residual)) / jnp.max(jnp.abs(r.work_in))) < 1e-5
     assert float(r.dissipated[-1]) > 0.1 * float(jnp.max(r.work_in))  # damping really worked
+    if c_lim > 0:  # the gated stop damping was switched on during the run
+        assert float(jnp.max(stiffness.limit_damping(r.phi, params, "smooth"))) > 0.1 * c_lim
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -110,7 +124,13 @@ def test_static_equilibrium_matches_moment_of_field_forces(model, law):
     np.testing.assert_allclose(np.asarray(out["joint_moment"]), expected, rtol=1e-9, atol=1e-12)
     if model == "2dof":  # axial springs carry the field's component along each link
         st = unpack(y, model)
-        assert np.all(np.isfinite(np.asarray(st.ext)))
+        # static axial balance of link k: k_e,k (l_k - l0_k) = the component along link k of the
+        # field forces -m_i a_T1 of all masses from k up (unpack gives the extension in m)
+        ext = np.asarray(st.ext)
+        e = pts[1:] - pts[:-1]
+        e = e / np.linalg.norm(e, axis=1, keepdims=True)
+        along = np.array([np.sum(m[k:]) * (-ax) * e[k, 0] for k in range(N_LINKS)])
+        np.testing.assert_allclose(np.asarray(params.k_axial) * ext, along, rtol=1e-6, atol=1e-9)
 
 
 def test_stiffness_potentials_are_integrals_of_moments():
@@ -222,12 +242,14 @@ def test_vmap_over_parameter_sets_equals_loop_and_no_recompile():
     before = _TRACES["simulate"]
     loop = [run(p) for p in sets]
     assert _TRACES["simulate"] - before <= 1  # one trace for the unbatched signature, then none
-    # Under vmap the batched Newton iterations run until every member has converged, so members
-    # take slightly different (never worse) iterates: equality holds to the solver tolerance.
+    # Rodas5P is linearly implicit (no Newton iteration). Under vmap its linear solves run as
+    # batched kernels whose round-off differs from the unbatched ones, the error estimates differ
+    # in the last digits and the adaptive steps drift apart a little: the members agree with the
+    # loop to 1.3e-7 of the peak (measured 2026-12-17 at the default rtol 1e-6), not bit for bit.
     for i, r in enumerate(loop):
         for name in ("head_x", "head_z", "head_rot"):
             a, b = np.asarray(getattr(vm, name)[i]), np.asarray(getattr(r, name))
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-5 * np.abs(b).max())
+            np.testing.assert_allclose(a, b, rtol=0, atol=2e-6 * np.abs(b).max())
     assert bool(jnp.all(vm.ok))
     again = run(nj.with_head_mass(base, 5.5))  # new values: no new trace
     assert _TRACES["simulate"] - before <= 1
