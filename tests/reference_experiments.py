@@ -1,7 +1,10 @@
 """The four built-in experiments as Python built them before experiment files (frozen copy).
 
 tests/test_experiment_files.py checks that experiments/*.toml reproduce these objects exactly
-(pulses, corridors, subject curves, windows) and hence today's ISO/TS 18571 scores.
+(pulses, corridors, subject curves, windows) and hence today's ISO/TS 18571 scores. This is a
+regression check only: the builders are neckjax's own earlier code, so agreement proves that
+nothing changed, not that the experiments are right; tests/test_experiments.py checks them against
+facts the papers and data sets document.
 """
 
 import math

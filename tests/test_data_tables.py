@@ -16,7 +16,8 @@ def test_thesis_parameter_sets_are_bit_identical_to_the_python_tables():
     """sagittal()/frontal() from data/thesis_tables.toml equal the sets written before the tables
     moved out of the code (tests/fixtures/thesis_params_before_data_tables.json: JSON floats
     round-trip exactly). Fields added after the snapshot (the muscle leaves of the active neck,
-    which are not thesis-table values) are not part of the comparison."""
+    which are not thesis-table values) are not part of the comparison. A regression check: the
+    snapshot was written by neckjax itself, so it proves only that nothing changed in the move."""
     ref = json.loads(FIX.read_text())
     for name, params in (("sagittal", nj.sagittal()), ("frontal", nj.frontal())):
         d, r = params.to_dict(), ref[name]
