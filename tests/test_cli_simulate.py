@@ -72,7 +72,7 @@ def test_bad_pulse_file_gives_clear_error_and_no_output(tmp_path, capsys, conten
     assert not out.exists()
 
 
-def test_bad_options(tmp_path, capsys):
+def test_bad_simulate_options_exit_2_naming_the_option(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["simulate", "--model", "3dof"])
     assert main(["simulate", "--head-mass", "-1", "--out", str(tmp_path / "o")]) == 2

@@ -87,7 +87,7 @@ def test_pareto_mask_and_foam_density():
 
 
 @pytest.mark.e2e
-def test_cli_writes_outputs(tmp_path, capsys):
+def test_frustum_cli_writes_summary_tables_and_figures(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["frustum", "--friction", "0.2", "--out", str(out)]) == 0
     names = {p.name for p in out.iterdir()}

@@ -46,13 +46,13 @@ def _base():
     return t, y
 
 
-def test_identical_is_one():
+def test_identical_curves_score_exactly_one():
     t, y = _base()
     r = iso18571(t, y, t, y)
     assert (r.total, r.corridor, r.phase, r.magnitude, r.slope) == (1.0, 1.0, 1.0, 1.0, 1.0)
 
 
-def test_resampling_to_10khz():
+def test_same_curve_at_1_and_2_khz_scores_near_one_after_resampling():
     # a 1 kHz reference and a 2 kHz comparison of the same curve rate (almost) 1
     t, y = _base()
     t1, t2 = t[::10], t[::5]

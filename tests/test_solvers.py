@@ -53,7 +53,7 @@ def _fixed(solver, n):
     [(Rodas5P(), 5, 4), (Rodas4(), 4, 3), (Rodas5P(second_order=2), 5, 4)],
     ids=["rodas5p", "rodas4", "rodas5p-second-order"],
 )
-def test_observed_order(mech_reference, solver, order, dense_order):
+def test_observed_order_of_steps_and_dense_output(mech_reference, solver, order, dense_order):
     """Fixed steps h = 1/100 ... 1/400: the end-point error falls as h^p, the dense output at
     points inside steps at least as h^(dense order)."""
     errs, derrs = [], []
@@ -91,7 +91,7 @@ def test_unrolled_lu_matches_lapack():
                                rtol=1e-10)
 
 
-def test_rejects_bad_options():
+def test_bad_solver_options_raise_naming_the_option():
     with pytest.raises(ValueError, match="linear_solver"):
         Rodas5P(linear_solver="qr")
     with pytest.raises(ValueError, match="second_order"):
