@@ -81,7 +81,7 @@ def test_scaling_law_by_hand():
     "raw, match",
     [
         ({"occupant": {"male": {"stature_sd": -0.01}}}, "stature_sd must be a finite number >= 0"),
-        ({"occupant": {"female": {"mass_range": [20.0, 90.0]}}}, "outside the plausible 30.0..250.0"),
+        ({"occupant": {"female": {"mass_range": [20.0, 90.0]}}}, r"female.mass_range must be a \[min, max\] pair >= 30 and <= 250 \[kg\]"),
         ({"occupant": {"male": {"mass_mean": 300.0}}}, "mass_mean = 300.0 .* outside"),
         ({"crash": {"delta_v_sd": -1.0}}, "delta_v_sd must be"),
         ({"crash": {"delta_vee": 3.0}}, "unknown key 'delta_vee' in \\[crash\\]"),
@@ -331,8 +331,8 @@ def test_typed_config_object():
     assert named.hash != cfg.hash and cfg.replace(study={"n": 4}).hash == cfg.hash
     # wrong types name the file and the key instead of failing later in a comparison
     for raw, match in (({"occupant": {"female_fraction": "half"}}, "occupant.female_fraction must be a finite number"),
-                       ({"model": {"t_end": "0.3"}}, r"model.t_end must be a finite number \[s\]"),
-                       ({"crash": {"delta_v_range": [1.0, "8"]}}, r"crash.delta_v_range must be a \[min, max\] pair \[m/s\]"),
+                       ({"model": {"t_end": "0.3"}}, r"model.t_end must be a finite number > 0 and <= 2 \[s\]"),
+                       ({"crash": {"delta_v_range": [1.0, "8"]}}, r"crash.delta_v_range must be a \[min, max\] pair >= 0 and <= 30 \[m/s\]"),
                        ({"solver": {"solver": 5}}, r"solver.solver must be one of \['rodas5p'"),
                        ({"solver": {"rtol": True}}, "solver.rtol must be a finite number"),
                        ({"model": {"model": "3dof"}}, "model.model must be one of")):  # fmt: skip

@@ -16,10 +16,11 @@ import copy
 import dataclasses
 import hashlib
 import json
-import math
 from pathlib import Path
 from typing import Any
 
+from neckjax.core import schema
+from neckjax.core.schema import Spec
 from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
 
 #: The run configuration's fields (:class:`~neckjax.simulation.config.RunConfig`) and the table
@@ -201,50 +202,30 @@ class PopulationConfig:
         return config_hash(self)
 
 
-def _is_number(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
 def _number(src: str, key: str, v, unit: str, *, lo=None, hi=None, lo_open=False, integer=False):
-    """``v`` as float (int if ``integer``) or a ``ValueError`` naming ``src`` and ``key``."""
-    what = "an integer" if integer else "a finite number"
-    if not _is_number(v) or (integer and not isinstance(v, int)):
-        raise ValueError(f"{src}: {key} must be {what} [{unit}], got {v!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ValueError(f"{src}: {key} must be {'>' if lo_open else '>='} {lo} [{unit}], got {v!r}")
-    if hi is not None and v > hi:
-        raise ValueError(f"{src}: {key} must be <= {hi} [{unit}], got {v!r}")
-    return int(v) if integer else float(v)
+    """``v`` as float (int if ``integer``), checked by :func:`neckjax.core.schema.check`."""
+    return schema.check(f"{src}: {key}", Spec("int" if integer else "float", unit, lo=lo, hi=hi,
+                                              lo_open=lo_open), v)
 
 
 def _range(src: str, key: str, rng, lo_ok: float, hi_ok: float, unit: str) -> tuple[float, float]:
-    if not (isinstance(rng, (list, tuple)) and len(rng) == 2 and all(map(_is_number, rng))):
-        raise ValueError(f"{src}: {key} must be a [min, max] pair [{unit}], got {rng!r}")
-    lo, hi = float(rng[0]), float(rng[1])
-    if not lo < hi:
-        raise ValueError(f"{src}: {key} must have min < max [{unit}], got {rng!r}")
-    if lo < lo_ok or hi > hi_ok:
-        raise ValueError(f"{src}: {key} = {rng!r} [{unit}] is outside the plausible {lo_ok}..{hi_ok}")
-    return lo, hi
+    """A [min, max] pair inside the plausible ``lo_ok``..``hi_ok``."""
+    return schema.check(f"{src}: {key}", Spec("pair", unit, lo=lo_ok, hi=hi_ok), rng)
 
 
 def _normal(src: str, where: str, sec: dict, name: str, lo_ok: float, hi_ok: float, unit: str):
     """(mean, sd, range) of a truncated normal ``name`` in table ``where``."""
-    sd = sec[f"{name}_sd"]
-    if not (_is_number(sd) and sd >= 0):
-        raise ValueError(f"{src}: {where}.{name}_sd must be a finite number >= 0 [{unit}], got {sd!r}")
+    sd = _number(src, f"{where}.{name}_sd", sec[f"{name}_sd"], unit, lo=0)
     rng = _range(src, f"{where}.{name}_range", sec[f"{name}_range"], lo_ok, hi_ok, unit)
-    mean = sec[f"{name}_mean"]
-    if not (_is_number(mean) and rng[0] <= mean <= rng[1]):
+    mean = _number(src, f"{where}.{name}_mean", sec[f"{name}_mean"], unit)
+    if not rng[0] <= mean <= rng[1]:
         raise ValueError(f"{src}: {where}.{name}_mean = {mean!r} [{unit}] is outside "
                          f"{where}.{name}_range {list(rng)}")  # fmt: skip
-    return {f"{name}_mean": float(mean), f"{name}_sd": float(sd), f"{name}_range": rng}
+    return {f"{name}_mean": mean, f"{name}_sd": sd, f"{name}_range": rng}
 
 
 def _choice(src: str, key: str, v, allowed) -> str:
-    if v not in allowed:
-        raise ValueError(f"{src}: {key} must be one of {list(allowed)}, got {v!r}")
-    return v
+    return schema.check(f"{src}: {key}", Spec("choice", "", choices=tuple(allowed)), v)
 
 
 def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "config") -> PopulationConfig:
