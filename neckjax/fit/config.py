@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from neckjax.core import schema
 from neckjax.core.resources import read_toml
 from neckjax.simulation.config import FIELDS as RUN_FIELDS
 from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
@@ -100,12 +101,15 @@ def _check_keys(src, where, d, known):
                    f"unknown key; known keys of [{where}]: {sorted(known)}")
 
 
+#: units of the numeric keys (by last dotted part); "-" for the dimensionless rest
+_UNITS = {"head_mass": "kg", "dt": "s", "sd_floor": "corridor SD", "noise": "channel peak"}
+
+
 def _number(src, key, v, *, lo=None, strict=True, integer=False):
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
-        raise _err(src, key, f"expected {'an integer' if integer else 'a number'}, got {v!r}")
-    if lo is not None and (v <= lo if strict else v < lo):
-        raise _err(src, key, f"must be {'>' if strict else '>='} {lo}, got {v!r}")
-    return v
+    """``v`` checked by :func:`neckjax.core.schema.check` (one wording for every format)."""
+    unit = _UNITS.get(key.rsplit(".", 1)[-1], "-")
+    return schema.check(f"{src}: {key}", schema.Spec("int" if integer else "float", unit, lo=lo,
+                                                     lo_open=strict), v)
 
 
 def validate(raw: dict[str, Any], source: str = "fit config", base_dir: Path | None = None) -> FitConfig:
