@@ -276,7 +276,7 @@ def test_end_to_end_vmap_equals_loop_and_target_design():
     assert float(loop[0]["NIC"]) < 0.7 * float(rigid["NIC"])
 
 
-@pytest.mark.slow
+@pytest.mark.e2e
 def test_cli_design_writes_outputs(tmp_path):
     import json
 
