@@ -244,7 +244,7 @@ def _compile_c(groups, outputs, name):
 
 
 # --------------------------------------------------------------------------------------------
-# constitutive laws (docs/model.md §2.3) and smooth stops (docs/model.md §4), NumPy
+# constitutive laws (docs/model.md §2.3), smooth and linear stops (docs/model.md §4), NumPy
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RefParams:
@@ -329,6 +329,8 @@ def _pen_int(x, d):
 def limit_moment(phi, p: RefParams, limits: str):
     if limits == "none":
         return np.zeros_like(phi)
+    if limits == "stop":  # docs/model.md §4 (thesis variant): linear spring k_lim past the limit
+        return p.k_lim * (np.maximum(phi - p.lim_ext, 0.0) - np.maximum(-phi - p.lim_flex, 0.0))
     if limits != "smooth":
         raise ValueError(limits)
     d = p.delta_lim
@@ -338,6 +340,9 @@ def limit_moment(phi, p: RefParams, limits: str):
 def limit_energy(phi, p: RefParams, limits: str):
     if limits == "none":
         return np.zeros_like(phi)
+    if limits == "stop":
+        return 0.5 * p.k_lim * (np.maximum(phi - p.lim_ext, 0.0) ** 2
+                                + np.maximum(-phi - p.lim_flex, 0.0) ** 2)
     d = p.delta_lim
     return p.k_lim * (_pen_int(phi - p.lim_ext, d) + _pen_int(-phi - p.lim_flex, d))
 
@@ -447,7 +452,7 @@ class Reference:
         return self.d.jphi @ q - self._phi_off
 
     def joint_law(self, phi):
-        """Law moment plus smooth-stop moment per joint [N m] (+ extension)."""
+        """Law moment plus stop moment per joint [N m] (+ extension)."""
         M = law_moment(phi, self.p, self.law)
         if self.limits != "none" and (
             np.any(phi > self.p.lim_ext) or np.any(-phi > self.p.lim_flex)

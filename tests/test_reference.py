@@ -1,13 +1,16 @@
 """neckjax against the independent sympy/scipy reference model (``tests/reference_model.py``).
 
-Issue 2, "Must show": the reference (equations derived separately from the Lagrangian, integrated with
-scipy Radau at rtol 1e-10) agrees with ``neckjax.simulate`` within 0.01 mm (head x/z) and 0.01 deg
-(head rotation) for both models, both laws, with and without T1 rotation.
+The reference (equations derived separately from the Lagrangian, integrated with scipy Radau at
+rtol 1e-10) agrees with ``neckjax.simulate`` for both models, both laws, with and without T1
+rotation, for the thesis' linear stops (``limits="stop"``) and without stops, and for the
+frontal-plane parameter set (lateral bending); the issue asked for 0.01 mm and 0.01 deg, the
+tolerances below are set from the measured agreement.
 
-The load case is the built-in ``rear-32kmh`` half-sine (Δv 5 m/s in 100 ms), 0-200 ms (the primary
-excursion peaks at 105-120 ms), with the default smooth stops; the rotation case adds a smooth T1
-extension history of 10 deg over 150 ms. The reference runs take 10-30 s each, so all but one
-combination are marked ``slow`` (whole file: ~75 s without them, ~7 min with them on 2 cores).
+The sagittal load case is the built-in ``rear-32kmh`` half-sine (Δv 5 m/s in 100 ms), 0-200 ms (the
+primary excursion peaks at 105-120 ms), with the default smooth stops; the rotation case adds a
+smooth T1 extension history of 10 deg over 150 ms. The frontal-plane case is the built-in
+``lateral`` half-sine (10 g, 80 ms). The reference runs take 10-30 s each on a quiet machine, so all
+but one combination are marked ``slow``.
 """
 
 from __future__ import annotations
@@ -25,13 +28,13 @@ from reference_model import DEG, N, RefInput, RefParams, Reference
 
 T_END = 0.2
 TS = np.linspace(0.0, T_END, 201)
-TOL_MM = 0.01
 # neckjax tolerances for the comparison. The reference runs at rtol 1e-10 / atol 1e-12. neckjax at
-# 1e-8 / 1e-10 agrees with it to 2e-7..2e-6 mm and 1e-7..1e-6 deg on all 8 combinations, four orders
-# below the criterion. It needs ~10-12k Kvaerno5 steps there (a quarter rejected); at 1e-10 the step
-# count grows several-fold (benchmarks/README.md, "what limits it").
+# 1e-8 / 1e-10 agrees with it to 2e-7..2e-6 mm and 1e-7..1e-6 deg on the 8 smooth-stop
+# combinations, and to 9.1e-6 mm / 4.0e-6 deg with the linear stops (their kinks cost accuracy;
+# measured 2026-12-17); the tolerances are ~10x the worst of these.
 NJ_RTOL, NJ_ATOL, NJ_MAX_STEPS = 1e-8, 1e-10, 400_000
-TOL_DEG = 0.01
+TOL_MM = 1e-4
+TOL_DEG = 1e-4
 BETA_TOTAL = 10.0 * DEG
 BETA_RISE = 0.150
 
@@ -42,8 +45,8 @@ def _beta_history(t):
     return BETA_TOTAL * (s - np.sin(2 * np.pi * s) / (2 * np.pi))
 
 
-def _pulse(rotation: bool):
-    pulse = builtin("rear-32kmh").pulse
+def _pulse(rotation: bool, case: str = "rear-32kmh"):
+    pulse = builtin(case).pulse
     if rotation:
         t = _samples(pulse)["t"]
         pulse = pulse.with_rotation(_beta_history(t), t=t)
@@ -56,25 +59,33 @@ def _samples(pulse):
     return {k: np.asarray(getattr(pulse, k)) for k in ("t", "ax", "az", "theta")}
 
 
-@functools.lru_cache(maxsize=None)
-def reference_run(model, law, rotation, limits="smooth"):
-    ref = Reference(RefParams.from_neckjax(sagittal()), model=model, law=law, limits=limits)
-    return ref.simulate(RefInput.from_pulse(_pulse(rotation)), TS)
+def _params(case: str):
+    """The case's own parameter set (sagittal or frontal plane) with its head mass."""
+    from neckjax import default_params, with_head_mass
+
+    c = builtin(case)
+    return sagittal() if case == "rear-32kmh" else with_head_mass(default_params(c.plane), c.head_mass)
 
 
 @functools.lru_cache(maxsize=None)
-def neckjax_run(model, law, rotation, limits="smooth"):
+def reference_run(model, law, rotation, limits="smooth", case="rear-32kmh"):
+    ref = Reference(RefParams.from_neckjax(_params(case)), model=model, law=law, limits=limits)
+    return ref.simulate(RefInput.from_pulse(_pulse(rotation, case)), TS)
+
+
+@functools.lru_cache(maxsize=None)
+def neckjax_run(model, law, rotation, limits="smooth", case="rear-32kmh"):
     from neckjax import simulate
 
     return simulate(
-        sagittal(), _pulse(rotation), model=model, law=law, limits=limits, ts=TS,
+        _params(case), _pulse(rotation, case), model=model, law=law, limits=limits, ts=TS,
         rtol=NJ_RTOL, atol=NJ_ATOL, max_steps=NJ_MAX_STEPS,
     )  # fmt: skip
 
 
-def _errors(model, law, rotation, limits="smooth"):
-    ref = reference_run(model, law, rotation, limits)
-    res = neckjax_run(model, law, rotation, limits)
+def _errors(model, law, rotation, limits="smooth", case="rear-32kmh"):
+    ref = reference_run(model, law, rotation, limits, case)
+    res = neckjax_run(model, law, rotation, limits, case)
     assert bool(res.ok), res.message
     np.testing.assert_allclose(np.asarray(res.t), TS, rtol=0, atol=1e-15)
     ex = np.max(np.abs(np.asarray(res.head_x) - ref.head_x)) * 1e3
@@ -111,10 +122,24 @@ def test_simulate_matches_reference(model, law, rotation):
 
 
 @pytest.mark.slow
-def test_simulate_matches_reference_without_limits():
-    """limits='none' (pure laws; the stiffer thesis law keeps the rotation bounded)."""
-    _, _, err = _errors("1dof", "thesis", False, limits="none")
+@pytest.mark.parametrize("limits", ["none", "stop"])
+def test_simulate_matches_reference_without_and_with_linear_stops(limits):
+    """limits='none' (pure laws; the stiffer thesis law keeps the rotation bounded) and the
+    thesis-faithful linear stops, which the rear case drives into (C1-C2, C2-C3 extension)."""
+    ref, _, err = _errors("1dof", "thesis", False, limits=limits)
     assert err["x_mm"] < TOL_MM and err["z_mm"] < TOL_MM and err["rot_deg"] < TOL_DEG, err
+    if limits == "stop":
+        assert np.any(ref.phi > RefParams.from_neckjax(sagittal()).lim_ext)  # a stop was hit
+
+
+@pytest.mark.slow
+def test_frontal_plane_parameters_match_reference_in_lateral_bending():
+    """The frontal-plane set (symmetric law, zero initial angles, thesis Tables 4.1-4.4) on the
+    built-in lateral case: a 1-DOF reference run with the frontal parameter values."""
+    ref, res, err = _errors("1dof", "camacho", False, case="lateral")
+    assert np.max(np.abs(ref.head_x)) > 0.05 and np.max(np.abs(ref.head_rot)) > 30 * DEG
+    assert err["x_mm"] < TOL_MM and err["z_mm"] < TOL_MM, err
+    assert err["rot_deg"] < TOL_DEG and err["phi_deg"] < TOL_DEG, err
 
 
 def test_reference_energy_balance():
@@ -139,7 +164,7 @@ def test_reference_input_interpolation_matches_pulse():
 
 
 @pytest.mark.parametrize("model", ["1dof", "2dof"])
-def test_reference_statics(model):
+def test_reference_generalized_forces_equal_vector_statics(model):
     """Reference self-check by vector statics at a random configuration (no velocity, no rotation):
     the derived generalized forces summed from the head down equal the moments of the inertial forces
     -m_i a about each joint (what the joint moments must balance), the length rows equal the axial
