@@ -203,6 +203,27 @@ def test_foreign_run_directory_is_refused(full_run):
 
 
 @pytest.mark.e2e
+def test_process_pool_records_a_failed_chunk_and_writes_the_others(full_run, tmp_path):
+    """A chunk whose task raises in a worker process is left unwritten and named in the error
+    raised at the end; the other chunks are written, byte for byte as the serial backend's."""
+    from neckjax.studies.population import executors
+
+    cfg, out, _ = full_run
+    members = pop.sample(cfg)
+    good = pop.chunk_members(cfg, members)
+    chunks = [good[0], np.array([], dtype=int), good[1]]  # chunk 1 has no members: run_chunk raises
+    (tmp_path / "chunks").mkdir()
+    bar = pop.Progress(3, 0, "processes", False)
+    with pytest.raises(RuntimeError, match=r"(?s)1 chunk\(s\) failed in worker processes \(first: "
+                                           r"chunk 1\).*IndexError"):
+        executors.run_processes(cfg, tmp_path, members, chunks, [0, 1, 2], bar, 2)
+    assert not (tmp_path / "chunks" / "chunk_00001.parquet").exists()
+    for k, ref in ((0, 0), (2, 1)):
+        assert (tmp_path / "chunks" / f"chunk_{k:05d}.parquet").read_bytes() == (
+            out / "chunks" / f"chunk_{ref:05d}.parquet").read_bytes()
+
+
+@pytest.mark.e2e
 def test_cli_population_writes_results_and_summary(full_run, tmp_path, capsys):
     _, _, df_full = full_run
     cfg_file = tmp_path / "tiny.toml"
