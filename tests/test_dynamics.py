@@ -81,8 +81,12 @@ def test_power_balance_with_damping_input_and_t1_rotation(model, gravity, c_lim)
         assert float(jnp.max(stiffness.limit_damping(r.phi, params, "smooth"))) > 0.1 * c_lim
 
 
-@pytest.mark.parametrize("model", MODELS)
-@pytest.mark.parametrize("law", LAWS)
+@pytest.mark.parametrize("model, law", [
+    ("2dof", "camacho"),
+    pytest.param("1dof", "camacho", marks=pytest.mark.slow),
+    pytest.param("1dof", "thesis", marks=pytest.mark.slow),
+    pytest.param("2dof", "thesis", marks=pytest.mark.slow),
+])  # fmt: skip
 def test_static_equilibrium_matches_moment_of_field_forces(model, law):
     """Under a constant forward T1 acceleration the equilibrium joint moments equal the moments of
     the inertial field forces of all masses above each joint, computed from the geometry."""

@@ -30,8 +30,9 @@ T_END = 0.2
 TS = np.linspace(0.0, T_END, 201)
 # neckjax tolerances for the comparison. The reference runs at rtol 1e-10 / atol 1e-12. neckjax at
 # 1e-8 / 1e-10 agrees with it to 2e-7..2e-6 mm and 1e-7..1e-6 deg on the 8 smooth-stop
-# combinations, and to 9.1e-6 mm / 4.0e-6 deg with the linear stops (their kinks cost accuracy;
-# measured 2026-12-17); the tolerances are ~10x the worst of these.
+# combinations, to 9.1e-6 mm / 4.0e-6 deg with the linear stops (their kinks cost accuracy) and to
+# 2.5e-6 mm / 1.5e-6 deg on the lateral case (measured 2026-12-17); the tolerances are ~10x the
+# worst of these.
 NJ_RTOL, NJ_ATOL, NJ_MAX_STEPS = 1e-8, 1e-10, 400_000
 TOL_MM = 1e-4
 TOL_DEG = 1e-4
