@@ -31,3 +31,35 @@ def test_opt_out(tmp_path, monkeypatch):
     monkeypatch.setenv("NECKJAX_NO_COMPILE_CACHE", "1")
     assert compile_cache.enable(tmp_path / "x") is None
     assert not (tmp_path / "x").exists()
+
+
+_PROBE = """
+import jax
+before = (jax.config.jax_enable_x64, jax.config.jax_compilation_cache_dir)
+import neckjax
+after = (jax.config.jax_enable_x64, jax.config.jax_compilation_cache_dir)
+print(repr((before, after)))
+"""
+
+
+def _import_effects(tmp_path, **env_vars):
+    import ast
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("NECKJAX_NO_X64", "NECKJAX_COMPILE_CACHE", "NECKJAX_NO_COMPILE_CACHE",
+                        "JAX_ENABLE_X64", "JAX_COMPILATION_CACHE_DIR")}
+    env.update(JAX_PLATFORMS="cpu", XDG_CACHE_HOME=str(tmp_path), **env_vars)
+    out = subprocess.run([sys.executable, "-c", _PROBE], check=True, env=env, capture_output=True,
+                         text=True).stdout
+    return ast.literal_eval(out.strip().splitlines()[-1])
+
+
+def test_import_turns_on_float64_and_the_cache_and_both_can_be_refused(tmp_path):
+    """What `import neckjax` changes in the process (the package docstring), and the opt-outs."""
+    before, after = _import_effects(tmp_path)
+    assert before == (False, None)
+    assert after == (True, str(tmp_path / "neckjax" / "jax"))
+    assert _import_effects(tmp_path, NECKJAX_NO_X64="1")[1] == (False, str(tmp_path / "neckjax" / "jax"))
+    assert _import_effects(tmp_path, NECKJAX_COMPILE_CACHE="0")[1] == (True, None)
+    assert _import_effects(tmp_path, NECKJAX_NO_X64="1", NECKJAX_NO_COMPILE_CACHE="1")[1] == (
+        False, None)

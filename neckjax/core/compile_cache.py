@@ -3,8 +3,9 @@ compiled solver instead of compiling it again (~15-40 s on 2 CPU cores).
 
 ``import neckjax`` switches it on (JAX fixes the cache folder at its first compilation, so it has to
 happen before anything is compiled); :func:`enable` moves it. Opt out with the
-environment variable ``NECKJAX_NO_COMPILE_CACHE=1``; move it with ``NECKJAX_COMPILE_CACHE=DIR``
-(default ``$XDG_CACHE_HOME/neckjax/jax`` or ``~/.cache/neckjax/jax``).
+environment variable ``NECKJAX_COMPILE_CACHE=0`` (or ``NECKJAX_NO_COMPILE_CACHE=1``): JAX's cache
+settings are then left as they are; move it with ``NECKJAX_COMPILE_CACHE=DIR`` (default
+``$XDG_CACHE_HOME/neckjax/jax`` or ``~/.cache/neckjax/jax``).
 
 JAX does not cache executables that contain host callbacks (equinox's runtime errors, i.e.
 ``simulate(..., throw=True)``), so the commands solve with ``throw=False`` and check the result code
@@ -30,9 +31,11 @@ def cache_dir() -> Path:
 
 def enable(path: str | os.PathLike | None = None) -> Path | None:
     """Switch on JAX's persistent compilation cache (idempotent); returns its folder, or ``None``
-    when ``NECKJAX_NO_COMPILE_CACHE`` is set or the folder cannot be created (a warning-free no-op:
-    the cache is an optimisation, never a requirement)."""
+    when ``NECKJAX_COMPILE_CACHE=0`` or ``NECKJAX_NO_COMPILE_CACHE=1`` is set or the folder cannot
+    be created (a warning-free no-op: the cache is an optimisation, never a requirement)."""
     if os.environ.get("NECKJAX_NO_COMPILE_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("NECKJAX_COMPILE_CACHE", "").strip() == "0":
         return None
     folder = Path(path).expanduser() if path is not None else cache_dir()
     try:
