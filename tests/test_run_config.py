@@ -127,6 +127,7 @@ def _toml(values: dict, keys=None) -> str:
     return "\n".join(f"{k} = {json.dumps(v)}" for k, v in values.items() if keys is None or k in keys)
 
 
+@pytest.mark.e2e  # a few minutes on 2 loaded CPUs (compiles)
 def test_fit_records_every_field_and_simulate_reapplies_it(tmp_path, capsys):
     fit = tmp_path / "fit.toml"
     fit.write_text("[model]\nparams = \"sagittal\"\n" + _toml(CHEAP) + textwrap.dedent("""
@@ -174,6 +175,7 @@ def test_fit_records_every_field_and_simulate_reapplies_it(tmp_path, capsys):
         rtol=1e-4, atol=1e-6, law="camacho")
 
 
+@pytest.mark.e2e  # a few minutes on 2 loaded CPUs (compiles)
 def test_population_records_every_field_and_reapplies_it(tmp_path):
     model_keys = ("model", "law", "limits", "gravity", "muscles")
 
@@ -210,6 +212,7 @@ def test_population_records_every_field_and_reapplies_it(tmp_path):
                                   pd.read_parquet(tmp_path / "b" / "results.parquet"))
 
 
+@pytest.mark.e2e  # a few minutes on 2 loaded CPUs (compiles)
 def test_sensitivity_records_every_field_and_reapplies_it(tmp_path):
     def run(path, values, out):
         path.write_text("[model]\n" + _toml(values) + "\n[gradients]\ncase = \"rear-sled\"\n"
@@ -225,6 +228,7 @@ def test_sensitivity_records_every_field_and_reapplies_it(tmp_path):
 
 
 # ---- the motivating bug ---------------------------------------------------------------------------
+@pytest.mark.e2e  # a few minutes on 2 loaded CPUs (compiles)
 def test_active_fit_rerated_from_its_params_gives_its_own_scores(tmp_path, capsys):
     """`neckjax fit` of an active-muscle problem, then `neckjax rate --params its/params.json`:
     the re-rating must run the active neck (muscles from the run block), not a passive one."""
