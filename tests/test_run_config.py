@@ -1,7 +1,8 @@
 """One run configuration (neckjax.simulation.config.RunConfig) through every command: each field,
 set away from its default, is recorded by the command, read back, applied again, and the re-run's
 record equals the original's. Plus the bug that motivated it: an active-muscle fit re-rated from
-its own params.json must give the fit's own ISO/TS 18571 scores."""
+its own params.json must give the fit's own ISO/TS 18571 scores. The batch formats' round trips
+and the active fit compile several solvers each: they are ``e2e`` (CI's second tier)."""
 
 from __future__ import annotations
 
