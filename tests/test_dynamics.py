@@ -206,6 +206,7 @@ def _scalar_output(params, pulse):
     return r.head_x[-1] + 0.05 * r.head_rot[6] + 0.01 * r.oc_fz[-1] / 100.0
 
 
+@pytest.mark.slow  # ~400 s wall on the loaded 2-core machine (reverse mode through 4000 steps)
 def test_gradient_matches_finite_differences_for_every_leaf():
     """d(output)/d(leaf) along a random direction per leaf vs central differences, frontal 15 g
     case to 80 ms (stops engaged at several joints; c_lim switched on so that it matters)."""
