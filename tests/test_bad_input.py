@@ -79,6 +79,7 @@ def test_forced_implausible_pulse_gets_no_max_steps_hint(tmp_path, capsys):
     assert "--max-steps larger" not in err
 
 
+@pytest.mark.e2e  # CLI runs that write their outputs
 def test_shift_pulse_runs_the_whole_record_from_zero(tmp_path, capsys):
     """--shift-pulse: the record starting at -50 ms gives exactly the run of the same samples at 0."""
     early = _csv(tmp_path / "early.csv", T - 0.05, A)
@@ -96,6 +97,7 @@ def test_shift_pulse_runs_the_whole_record_from_zero(tmp_path, capsys):
     assert json.loads((tmp_path / "b" / "summary.json").read_text())["pulse_notes"]
 
 
+@pytest.mark.e2e  # CLI runs that write their outputs
 def test_rest_before_the_pulse_cannot_be_stepped_over(tmp_path, capsys):
     """1 s at rest, then a 20 ms 20 g pulse: without the onset kinks the step-size control (no
     error at rest, growing steps) jumps over the pulse; read from a file it gives the response of
@@ -120,6 +122,7 @@ def test_rest_before_the_pulse_cannot_be_stepped_over(tmp_path, capsys):
     assert float(np.max(np.abs(bare.head_x))) < 0.1 * scale  # what the kinks prevent
 
 
+@pytest.mark.e2e  # CLI runs that write their outputs
 def test_rerun_removes_only_the_stale_outputs_of_the_same_command(tmp_path, capsys):
     out = tmp_path / "o"
     args = ["simulate", "--case", "rear-32kmh", "--t-end", "0.2", "--n-save", "201", "--out", str(out)]  # as test_cli_simulate: one compile

@@ -54,6 +54,7 @@ def _import_effects(tmp_path, **env_vars):
     return ast.literal_eval(out.strip().splitlines()[-1])
 
 
+@pytest.mark.e2e  # five fresh interpreters importing neckjax (~30 s)
 def test_import_turns_on_float64_and_the_cache_and_both_can_be_refused(tmp_path):
     """What `import neckjax` changes in the process (the package docstring), and the opt-outs."""
     before, after = _import_effects(tmp_path)
