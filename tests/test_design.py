@@ -180,8 +180,8 @@ def test_config_reads_a_vehicle_pulse_file(tmp_path):
     "edit, message",
     [
         (("[seat]", "[seats]"), "unknown section(s) ['seats']"),
-        (("mass = 75.0", "mass = -75.0"), "[seat].mass must be > 0 [kg]"),
-        (("mass = 75.0", 'mass = "heavy"'), "[seat].mass must be a number [kg]"),
+        (("mass = 75.0", "mass = -75.0"), "[seat].mass must be a finite number > 0 [kg]"),
+        (("mass = 75.0", 'mass = "heavy"'), "[seat].mass must be a finite number > 0 [kg], got 'heavy'"),
         (("stroke_available = 100.0", "stroke = 100.0"), "[seat] unknown key(s) ['stroke']"),
         (("t0 = 0.9\n", ""), "[absorber] missing required key t0 [mm]"),
         (("t0 = [0.5, 1.5]", "t0 = [1.5, 0.5]"), "[bounds].t0 must satisfy lo < hi [mm]"),
@@ -192,7 +192,7 @@ def test_config_reads_a_vehicle_pulse_file(tmp_path):
         (('case = "rear-32kmh"', 'case = "moon"'), "[vehicle].case must be one of"),
         (('case = "rear-32kmh"', 'pulse = "nope.csv"'), "[vehicle].pulse file not found"),
         (("sigma_y = 125.0", "sigma_y = 125.0\nn_absorbers = 1.5"),
-         "[absorber].n_absorbers must be an integer [-]"),
+         "[absorber].n_absorbers must be an integer > 0 [-]"),
         (("sigma_y = 125.0", "sigma_y = 125.0\nalpha_max = 3"), "[absorber] unknown key(s) ['alpha_max']"),
         (("[bounds]", "[neck]\nt_end = 0.5\n[bounds]"), "[neck].t_end = 0.5 s is after the last"),
         (("[bounds]", "[objective]\nNIC = 0.0\n[bounds]"), "[objective] needs a positive weight"),
@@ -220,7 +220,7 @@ def test_cli_reports_bad_config_in_one_line(tmp_path, capsys):
     assert "neckjax design: error:" in err and "missing.toml" in err
     p = _write(tmp_path, GOOD.replace("mass = 75.0", "mass = 0"))
     assert main(["design", str(p), "--out", str(tmp_path / "o")]) == 2
-    assert "[seat].mass must be > 0 [kg]" in capsys.readouterr().err
+    assert "[seat].mass must be a finite number > 0 [kg]" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # nothing written for a bad config
 
 

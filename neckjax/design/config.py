@@ -63,6 +63,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
+from neckjax.core import schema
 from neckjax.core.resources import read_toml
 from neckjax.design.chain import ChainOptions
 from neckjax.design.optimize import DESIGN_VARIABLES, DesignSpace
@@ -117,16 +118,13 @@ class DesignConfig:
 
 
 def _num(path, sec, key, v, unit, *, integer=False, positive=True, lo=None, hi=None):
-    where = f"{path}: [{sec}].{key}"
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or (integer and not isinstance(v, int)):
-        kind = "an integer" if integer else "a number"
-        raise ValueError(f"{where} must be {kind} [{unit}], got {v!r}")
-    v = int(v) if integer else float(v)
-    if positive and not v > 0:
-        raise ValueError(f"{where} must be > 0 [{unit}], got {v}")
-    if lo is not None and v < lo or hi is not None and v > hi:
-        raise ValueError(f"{where} must lie in [{lo}, {hi}] [{unit}], got {v}")
-    return v
+    """``v`` checked by :func:`neckjax.core.schema.check` (``positive``: > 0), named
+    ``FILE: [sec].key``."""
+    lo_open = False
+    if positive and (lo is None or lo <= 0):
+        lo, lo_open = 0.0, True
+    spec = schema.Spec("int" if integer else "float", unit, lo=lo, hi=hi, lo_open=lo_open)
+    return schema.check(f"{path}: [{sec}].{key}", spec, v)
 
 
 def _table(path, data, sec, allowed):
