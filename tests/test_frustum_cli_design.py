@@ -50,11 +50,11 @@ def test_toml_design_round_trip(tmp_path):
     [
         (GOOD.replace("t0 = 1.8", ""), r"missing required key\(s\): t0 \[mm\]"),
         (GOOD.replace("c_f = 0.2", "cf = 0.2"), r"\[design\] unknown key\(s\) \['cf'\]"),
-        (GOOD.replace("alpha = 3.0", 'alpha = "3"'), r"\[design\]\.alpha must be a number \[deg\]"),
+        (GOOD.replace("alpha = 3.0", 'alpha = "3"'), r"\[design\]\.alpha must be a finite number \[deg\]"),
         (GOOD.replace("alpha = 3.0", "alpha = 35.0"), r"\[design\].*alpha must lie in \[0, 30°\)"),
         (GOOD.replace("t0 = 1.8", "t0 = 50.0"), r"t0 must be smaller than R_top"),
         (GOOD.replace("sigma_foam = 4.0", "sigma_foam = -4.0"), r"sigma_foam must be >= 0 \[Pa\]"),
-        (GOOD.replace("max_folds = 8", "max_folds = 8.5"), r"\[options\]\.max_folds must be int"),
+        (GOOD.replace("max_folds = 8", "max_folds = 8.5"), r"\[options\]\.max_folds must be an integer \[-\], got 8.5"),
         (GOOD.replace("max_folds = 8", "speed = 1"), r"\[options\] unknown key 'speed'"),
         (GOOD + "\n[extra]\na = 1\n", r"unknown section"),
         ("[design\n", r"invalid TOML"),

@@ -25,6 +25,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from neckjax.core import schema
 from neckjax.frustum.params import ENGINEERING_UNITS, CrushOptions, FrustumDesign
 
 __all__ = ["load_design", "REQUIRED_KEYS"]
@@ -82,11 +83,8 @@ def load_design(path: str | Path) -> tuple[FrustumDesign, CrushOptions]:
     if missing:
         units = ", ".join(f"{k} [{ENGINEERING_UNITS[k][0]}]" for k in missing)
         raise ValueError(f"{path}: [design] missing required key(s): {units}")
-    for k, v in d.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(
-                f"{path}: [design].{k} must be a number [{ENGINEERING_UNITS[k][0]}], got {v!r}"
-            )
+    for k, v in d.items():  # physical bounds: FrustumDesign's own check below
+        schema.check(f"{path}: [design].{k}", schema.Spec("float", ENGINEERING_UNITS[k][0]), v)
     if float(d["sigma_foam"]) == 0.0:
         d.setdefault("rho_foam", 0.0)
     try:
@@ -101,13 +99,13 @@ def load_design(path: str | Path) -> tuple[FrustumDesign, CrushOptions]:
         if k not in _OPTION_TYPES:
             raise ValueError(f"{path}: [options] unknown key {k!r}; allowed: {list(_OPTION_TYPES)}")
         typ = _OPTION_TYPES[k]
-        ok = isinstance(v, typ) and not (typ in (int, float) and isinstance(v, bool))
-        if typ is float and isinstance(v, int) and not isinstance(v, bool):
-            ok = True
-        if not ok:
-            raise ValueError(f"{path}: [options].{k} must be {typ.__name__}, got {v!r}")
         if typ is list:
+            if not isinstance(v, list):
+                raise ValueError(f"{path}: [options].{k} must be a list, got {v!r}")
             o[k] = tuple(v)
+        else:  # bounds of the values: CrushOptions' own check below
+            spec = schema.Spec({bool: "bool", str: "str", int: "int", float: "float"}[typ], "-")
+            o[k] = schema.check(f"{path}: [options].{k}", spec, v)
     try:
         opts = CrushOptions(**o)
     except (ValueError, TypeError) as err:
