@@ -172,6 +172,7 @@ def test_loss_gradient_matches_finite_differences(small_dynamic_problem):
         np.testing.assert_allclose(J[:, i], fd_r, rtol=1e-5, atol=1e-6 * np.abs(J[:, i]).max())
 
 
+@pytest.mark.slow  # 70 s wall at load ~4.5 on 2 cores: two more fixed-step compiles
 def test_subject_inputs_vmap_equals_loop(small_dynamic_problem):
     """``inputs = "subjects"``: one vmapped solve over the subjects' own inputs gives the residuals
     (and forward-mode Jacobian) of one single-input problem per subject, each with weight 1/n."""
