@@ -74,8 +74,8 @@ def test_old_run_block_loads_with_a_stated_default(tmp_path, capsys):
     assert main(["simulate", "--case", "rear-sled", "--params", str(p), "--t-end", "0.05",
                  "--n-save", "11", "--out", str(out), "--no-plots"]) == 0
     err = capsys.readouterr().err
-    assert f"{p}: run block has no 'muscles'" in err and "using muscles = 'none'" in err
-    assert "run block has no 'dt0'" in err and err.count("\n") == 3  # settings used + 2 notes
+    assert f"{p}: run block has no 'muscles', 'dt0' (an older file)" in err
+    assert "using muscles = 'none', dt0 = 1e-05" in err and err.count("\n") == 2  # used + note
     run = _run(out / "summary.json")
     assert run["law"] == "thesis" and run["muscles"] == "none" and run["dt0"] == 1e-5
 

@@ -34,7 +34,8 @@ loosen the tolerances; their defaults are :data:`FORMAT_DEFAULTS`, in this modul
 Every result records the whole configuration (:meth:`RunConfig.to_record`, the ``"run"`` block of
 ``params.json`` and ``summary.json``); ``--params FILE`` applies it again (:func:`resolve`), flags
 override it and each override is reported on stderr. A record written before a field existed loads
-with that field's default and one note on stderr naming the file, the field and the default.
+with the defaults for the fields it lacks and one note on stderr naming the file, those fields
+and the values used.
 """
 
 from __future__ import annotations
@@ -109,19 +110,22 @@ class RunConfig:
 
     @classmethod
     def from_record(cls, run: dict, source: str, *, base: RunConfig | None = None,
-                    notes: list[str] | None = None) -> RunConfig:
+                    notes: list[str] | None = None, given=()) -> RunConfig:
         """The configuration of a run block (extra keys such as ``command``, ``plane`` ignored).
 
-        A field the block lacks (written before it existed) takes ``base``'s value (default: the
-        defaults) and adds ``"SOURCE: run block has no 'FIELD' (written before it was recorded);
-        using FIELD = VALUE"`` to ``notes``. Values are checked: errors name ``source``."""
+        Fields the block lacks (written before they existed) take ``base``'s value (default: the
+        defaults); unless they are in ``given`` (set otherwise, e.g. by a flag), one line goes to
+        ``notes``: ``"SOURCE: run block has no 'muscles', 'dt0' (an older file); using
+        muscles = 'none', dt0 = 1e-05"``. Values are checked: errors name
+        ``source``."""
         base = cls() if base is None else base
         known = {k: run[k] for k in FIELDS if k in run}
         checked = schema.parse(source, "run", known, SPECS, fill=False)
-        for k in FIELDS:
-            if k not in run and notes is not None:
-                notes.append(f"{source}: run block has no '{k}' (written before it was recorded); "
-                             f"using {k} = {getattr(base, k)!r}")
+        missing = [k for k in FIELDS if k not in run and k not in given]
+        if missing and notes is not None:
+            notes.append(f"{source}: run block has no {', '.join(repr(k) for k in missing)} "
+                         "(an older file); using "
+                         + ", ".join(f"{k} = {getattr(base, k)!r}" for k in missing))
         return base.replace(**checked)
 
 
@@ -230,12 +234,11 @@ def resolve(args, params_path: str | Path | None, *, command: str,
     notes: list[str] = []
     cfg = base
     if run:
-        cfg = RunConfig.from_record(run, str(params_path), base=base, notes=notes)
+        cfg = RunConfig.from_record(run, str(params_path), base=base, notes=notes, given=flags)
         used = [f"{k}={run[k]}" for k in FIELDS if k in run and k not in flags]
         if used:
             print(f"neckjax {command}: using the run settings of {params_path}: {', '.join(used)}",
                   file=stream)
-        notes = [n for n in notes if n.split("'")[1] not in flags]
     elif params_path is not None:
         notes.append(f"{params_path}: no run block (a bare parameter set); using the defaults "
                      "for what no flag sets")
