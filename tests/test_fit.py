@@ -384,6 +384,7 @@ def test_fit_cli_bad_file_is_a_clear_error(tmp_path, capsys):
 
 
 # ---- synthetic recovery (dynamic) -------------------------------------------------------------
+@pytest.mark.slow  # 65 s wall at load ~4 on 2 cores (a whole dynamic fit and its intervals)
 def test_synthetic_recovery_truth_inside_the_intervals(tmp_path):
     """Noisy data from known parameters, fitted from the thesis values: truth within the 95 % CIs."""
     raw = _raw("synthetic_recovery.toml")
