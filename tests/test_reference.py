@@ -68,14 +68,22 @@ def _params(case: str):
     return sagittal() if case == "rear-32kmh" else with_head_mass(default_params(c.plane), c.head_mass)
 
 
-@functools.lru_cache(maxsize=None)
 def reference_run(model, law, rotation, limits="smooth", case="rear-32kmh"):
+    return _reference_run(model, law, rotation, limits, case)  # one cache key however called
+
+
+@functools.lru_cache(maxsize=None)
+def _reference_run(model, law, rotation, limits, case):
     ref = Reference(RefParams.from_neckjax(_params(case)), model=model, law=law, limits=limits)
     return ref.simulate(RefInput.from_pulse(_pulse(rotation, case)), TS)
 
 
-@functools.lru_cache(maxsize=None)
 def neckjax_run(model, law, rotation, limits="smooth", case="rear-32kmh"):
+    return _neckjax_run(model, law, rotation, limits, case)
+
+
+@functools.lru_cache(maxsize=None)
+def _neckjax_run(model, law, rotation, limits, case):
     from neckjax import simulate
 
     return simulate(
