@@ -155,6 +155,7 @@ def test_rodas_agrees_with_kvaerno5_on_the_neck(model):
         np.testing.assert_allclose(r.head_rot, ref.head_rot, atol=2e-6)  # [rad]
 
 
+@pytest.mark.slow  # 105 s wall at load ~4 on 2 cores; the order on the test problem above is fast
 def test_neck_observed_order_rodas5p():
     """Fixed steps on the 1-DOF neck under a constant T1 acceleration (a smooth input: the built-in
     pulses are piecewise linear between samples, which caps any method at order 2 for steps longer
