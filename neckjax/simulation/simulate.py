@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
@@ -22,7 +23,10 @@ from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
 from neckjax.model.params import NeckParams
 from neckjax.simulation.config import RunConfig
 from neckjax.simulation.pulse import Pulse
-from neckjax.solvers.choice import DEFAULT_SOLVER, check_solver_name, make_controller, make_solver
+from neckjax.solvers.choice import (
+    DEFAULT_SOLVER, Rodas, check_solver_name, make_controller, make_solver,
+)  # fmt: skip
+from neckjax.solvers.replay import diffeqsolve_on_forward_grid
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
 
@@ -90,6 +94,13 @@ def default_controller(rtol: float, atol: float, kinks=None, solver: str | None 
     return make_controller(solver, rtol, atol, kinks)
 
 
+class _Solution(NamedTuple):
+    ts: jax.Array
+    ys: jax.Array
+    result: diffrax.RESULTS
+    stats: dict
+
+
 @eqx.filter_jit
 def _solve(
     params: NeckParams, pulse: Pulse, ts, t0, t1, rtol, atol, dt0, *,
@@ -100,13 +111,26 @@ def _solve(
     field = HeadNeck(params, pulse, model=model, law=law, limits=limits, gravity=gravity,
                      muscles=muscles)
     if stepsize_controller is None:
-        stepsize_controller = make_controller(solver_name, rtol, atol, pulse.kinks)
+        # kinks at or before t0 are no jumps inside the solve (neckjax.solvers.replay)
+        kinks = jnp.where(pulse.kinks > t0, pulse.kinks, t0 - 1.0)
+        stepsize_controller = make_controller(solver_name, rtol, atol, kinks)
     y0 = initial_state(model, muscles=muscles)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), solver, t0=t0, t1=t1, dt0=dt0, y0=y0,
-        saveat=diffrax.SaveAt(ts=ts), stepsize_controller=stepsize_controller,
-        adjoint=adjoint, max_steps=max_steps, throw=throw,
-    )  # fmt: skip
+    term = diffrax.ODETerm(field)
+    if isinstance(adjoint, diffrax.RecursiveCheckpointAdjoint) and isinstance(solver, Rodas):
+        # reverse mode on the forward pass's own steps (neckjax.solvers.replay: recomputed
+        # adaptive steps are not bit-identical, and the drift made gradients wrong)
+        ys, result, stats = diffeqsolve_on_forward_grid(
+            (term, y0, ts), solver, t0, t1, dt0, stepsize_controller=stepsize_controller,
+            adjoint=adjoint, max_steps=max_steps, throw=throw,
+        )  # fmt: skip
+    else:
+        sol = diffrax.diffeqsolve(
+            term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, saveat=diffrax.SaveAt(ts=ts),
+            stepsize_controller=stepsize_controller, adjoint=adjoint, max_steps=max_steps,
+            throw=throw,
+        )  # fmt: skip
+        ys, result, stats = sol.ys, sol.result, sol.stats
+    sol = _Solution(ts, ys, result, stats)
     out = jax.vmap(field.outputs)(sol.ts, sol.ys)
     head = out["points"][:, -1, :]
     head_t1 = out["head_t1"]
@@ -169,7 +193,9 @@ def simulate(
       (default ``"rodas5p"``: Rosenbrock Rodas5P, see :mod:`neckjax.solvers`; ``"kvaerno5"``: diffrax's
       ESDIRK, tuned) or a diffrax solver instance (``None`` = the config's); ``stepsize_controller``
       (default PID tuned for the named solver, with the pulse kinks as ``jump_ts``); ``adjoint`` (default
-      ``RecursiveCheckpointAdjoint``; pass ``diffrax.ForwardMode()`` for forward-mode Jacobians),
+      ``RecursiveCheckpointAdjoint``, which for the Rodas solvers differentiates on the forward
+      pass's recorded steps, :mod:`neckjax.solvers.replay`; pass ``diffrax.ForwardMode()`` for
+      forward-mode Jacobians),
       ``max_steps`` (16384 covers 400 ms with smooth stops at rtol 1e-6; reverse-mode cost grows
       with it, so fits set it to what their window needs).
     - ``muscles``: ``"none"`` (passive, the thesis model) or ``"reflex"`` (closed-loop active neck
