@@ -27,13 +27,14 @@ def _rest_pulse():
     t = np.array([0.0, 2.0])
     return nj.Pulse.from_arrays(t, np.zeros(2), np.zeros(2))
 
+def _combinations(fast):
+    """Both models × both laws: ``fast`` in the fast tier, the other three slow."""
+    combos = [(m, law) for law in ("camacho", "thesis") for m in ("1dof", "2dof")]
+    return [c if c == fast else pytest.param(*c, marks=pytest.mark.slow) for c in combos]
 
-@pytest.mark.parametrize("model, law", [
-    ("1dof", "camacho"),
-    pytest.param("2dof", "camacho", marks=pytest.mark.slow),
-    pytest.param("1dof", "thesis", marks=pytest.mark.slow),
-    pytest.param("2dof", "thesis", marks=pytest.mark.slow),
-])  # fmt: skip
+
+
+@pytest.mark.parametrize("model, law", _combinations(fast=("1dof", "camacho")))
 def test_energy_conserved_without_damping_and_input(model, law):
     """No damping, no pulse, an initial kick that drives several joints into their smooth stops:
     E_kin + V must stay constant (relative drift < 1e-8 over 0.4 s, dozens of stop contacts)."""
@@ -81,12 +82,7 @@ def test_power_balance_with_damping_input_and_t1_rotation(model, gravity, c_lim)
         assert float(jnp.max(stiffness.limit_damping(r.phi, params, "smooth"))) > 0.1 * c_lim
 
 
-@pytest.mark.parametrize("model, law", [
-    ("2dof", "camacho"),
-    pytest.param("1dof", "camacho", marks=pytest.mark.slow),
-    pytest.param("1dof", "thesis", marks=pytest.mark.slow),
-    pytest.param("2dof", "thesis", marks=pytest.mark.slow),
-])  # fmt: skip
+@pytest.mark.parametrize("model, law", _combinations(fast=("2dof", "camacho")))
 def test_static_equilibrium_matches_moment_of_field_forces(model, law):
     """Under a constant forward T1 acceleration the equilibrium joint moments equal the moments of
     the inertial field forces of all masses above each joint, computed from the geometry."""

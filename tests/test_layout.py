@@ -67,26 +67,30 @@ def _absolute(module: str, node: ast.ImportFrom, is_package: bool) -> str:
     return ".".join(base + ([node.module] if node.module else []))
 
 
-def imports(module: str, file: Path, known: dict[str, Path]):
-    """(line, imported neckjax module, imported name or None) for every import in ``file``, lazy
-    imports inside functions included; ``from pkg import sub`` counts as importing ``pkg.sub``."""
-    tree = ast.parse(file.read_text(encoding="utf-8"), str(file))
-    is_package = file.name == "__init__.py"
+def _neckjax_imports(module: str, tree: ast.AST, is_package: bool):
+    """(line, target module, imported name or None for ``import target``, alias) for every
+    neckjax import in ``tree``, lazy imports inside functions included."""
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if a.name.split(".")[0] == "neckjax":
-                    yield node.lineno, a.name, None
+                    yield node.lineno, a.name, None, a.asname
         elif isinstance(node, ast.ImportFrom):
             target = _absolute(module, node, is_package)
-            if target.split(".")[0] != "neckjax":
-                continue
-            for a in node.names:
-                sub = f"{target}.{a.name}"
-                if sub in known:
-                    yield node.lineno, sub, None
-                else:
-                    yield node.lineno, target, a.name
+            if target.split(".")[0] == "neckjax":
+                for a in node.names:
+                    yield node.lineno, target, a.name, a.asname
+
+
+def imports(module: str, file: Path, known: dict[str, Path]):
+    """(line, imported neckjax module, imported name or None) for every import in ``file``, lazy
+    imports inside functions included; ``from pkg import sub`` counts as importing ``pkg.sub``."""
+    tree = ast.parse(file.read_text(encoding="utf-8"), str(file))
+    for line, target, name, _ in _neckjax_imports(module, tree, file.name == "__init__.py"):
+        if name is not None and f"{target}.{name}" in known:
+            yield line, f"{target}.{name}", None
+        else:
+            yield line, target, name
 
 
 def _is_private(name: str) -> bool:
@@ -97,27 +101,20 @@ def private_uses(module: str, file: Path, known: dict[str, Path]):
     """(line, text) for each use of another neckjax module's private name in ``file``: an import of
     ``_name`` from it (or of a private module), or ``alias._name`` on a name bound to it."""
     tree = ast.parse(file.read_text(encoding="utf-8"), str(file))
-    is_package = file.name == "__init__.py"
     bound: dict[str, str] = {}  # local name -> neckjax module it refers to
     found = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            for a in node.names:
-                if a.name.split(".")[0] == "neckjax":
-                    bound[a.asname or "neckjax"] = a.name if a.asname else "neckjax"
-                    if any(_is_private(p) for p in a.name.split(".")) and a.name != module:
-                        found.append((node.lineno, f"import {a.name}"))
-        elif isinstance(node, ast.ImportFrom):
-            target = _absolute(module, node, is_package)
-            if target.split(".")[0] != "neckjax":
-                continue
-            for a in node.names:
-                sub = f"{target}.{a.name}"
-                if sub in known:
-                    bound[a.asname or a.name] = sub
-                if (target != module or sub in known) and (
-                        _is_private(a.name) or any(_is_private(p) for p in target.split("."))):
-                    found.append((node.lineno, f"from {target} import {a.name}"))
+    for line, target, name, asname in _neckjax_imports(module, tree, file.name == "__init__.py"):
+        private_path = any(_is_private(p) for p in target.split("."))
+        if name is None:
+            bound[asname or "neckjax"] = target if asname else "neckjax"
+            if private_path and target != module:
+                found.append((line, f"import {target}"))
+            continue
+        sub = f"{target}.{name}"
+        if sub in known:
+            bound[asname or name] = sub
+        if (target != module or sub in known) and (_is_private(name) or private_path):
+            found.append((line, f"from {target} import {name}"))
     for node in ast.walk(tree):
         if isinstance(node, ast.Attribute) and _is_private(node.attr):
             chain, v = [node.attr], node.value

@@ -76,11 +76,15 @@ def _no_output(t, y, args):
     return jnp.zeros((), jnp.result_type(t))
 
 
-def _saveat(ts, record: bool):
-    subs = [diffrax.SubSaveAt(ts=ts)]
-    if record:
-        subs.append(diffrax.SubSaveAt(steps=True, fn=_no_output))
-    return diffrax.SaveAt(subs=subs)
+def _solve(diff, solver, t0, t1, dt0, controller, adjoint, max_steps, throw, record: bool):
+    term, y0, ts = diff
+    saveat = [diffrax.SubSaveAt(ts=ts)]
+    if record:  # the accepted steps' times (nothing else saved)
+        saveat.append(diffrax.SubSaveAt(steps=True, fn=_no_output))
+    return diffrax.diffeqsolve(
+        term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, saveat=diffrax.SaveAt(subs=saveat),
+        stepsize_controller=controller, adjoint=adjoint, max_steps=max_steps, throw=throw,
+    )  # fmt: skip
 
 
 @eqx.filter_custom_vjp
@@ -95,12 +99,7 @@ def diffeqsolve_on_forward_grid(
     ``t0`` must be left out of the controller: a rejected first step there moves the start to
     nextafter(t0), which the recorded grid cannot show.
     """
-    term, y0, ts = diff
-    sol = diffrax.diffeqsolve(
-        term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, saveat=_saveat(ts, False),
-        stepsize_controller=stepsize_controller, adjoint=adjoint, max_steps=max_steps,
-        throw=throw,
-    )  # fmt: skip
+    sol = _solve(diff, solver, t0, t1, dt0, stepsize_controller, adjoint, max_steps, throw, False)
     return sol.ys[0], sol.result, sol.stats
 
 
@@ -108,13 +107,8 @@ def diffeqsolve_on_forward_grid(
 def _forward(perturbed, diff, solver, t0, t1, dt0, *, stepsize_controller, adjoint, max_steps,
              throw):  # fmt: skip
     del perturbed
-    term, y0, ts = diff
-    sol = diffrax.diffeqsolve(
-        term, solver, t0=t0, t1=t1, dt0=dt0, y0=y0, saveat=_saveat(ts, True),
-        stepsize_controller=stepsize_controller, adjoint=adjoint, max_steps=max_steps,
-        throw=throw,
-    )  # fmt: skip
-    steps = sol.ts[1]  # accepted step ends, +inf after the last
+    sol = _solve(diff, solver, t0, t1, dt0, stepsize_controller, adjoint, max_steps, throw, True)
+    steps = sol.ts[1]  # accepted step ends (after any jump bump), +inf after the last
     grid = jnp.concatenate([jnp.reshape(jnp.asarray(t0, steps.dtype), (1,)), steps])
     return (sol.ys[0], sol.result, sol.stats), grid
 
@@ -126,16 +120,10 @@ def _backward(grid, grad_out, perturbed, diff, solver, t0, t1, dt0, *, stepsize_
     grad_ys = grad_out[0]
     if grad_ys is None:
         return jax.tree_util.tree_map(lambda _: None, diff)
-
-    def replay(d):
-        term, y0, ts = d
-        sol = diffrax.diffeqsolve(
-            term, solver, t0=t0, t1=t1, dt0=None, y0=y0, saveat=_saveat(ts, False),
-            stepsize_controller=replay_controller(stepsize_controller, grid), adjoint=adjoint, max_steps=max_steps,
-            throw=False,
-        )  # fmt: skip
-        return sol.ys[0]
-
-    _, vjp = eqx.filter_vjp(replay, diff)
+    replayed = replay_controller(stepsize_controller, grid)
+    _, vjp = eqx.filter_vjp(
+        lambda d: _solve(d, solver, t0, t1, None, replayed, adjoint, max_steps, False, False).ys[0],
+        diff,
+    )
     (grad_diff,) = vjp(grad_ys)
     return grad_diff

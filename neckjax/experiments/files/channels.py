@@ -16,7 +16,7 @@ from neckjax.experiments.files import conversion
 from neckjax.experiments.files.corridors import build_corridor
 from neckjax.experiments.files.guards import check_relative
 from neckjax.experiments.files.sources import Source
-from neckjax.experiments.files.types import Channel, file_error
+from neckjax.experiments.files.types import Channel, check_table, file_error
 
 #: fields whose "deg" histories are guarded (head rotations reach tens of degrees in a sled test;
 #: segmental angles can legitimately stay below 2 deg)
@@ -38,15 +38,8 @@ def read_grid(spec, src, where, base):
 def read_channel(c, i, src, base) -> Channel:
     """The :class:`~.types.Channel` of the ``i``-th ``[[channels]]`` table ``c``."""
     where = f"channels[{i}]"
-    if not isinstance(c, dict):
-        raise file_error(src, where, "expected a [[channels]] table")
-    extra = set(c) - CHANNEL_KEYS
-    if extra:
-        raise file_error(src, f"{where}.{sorted(extra)[0]}",
-                         f"unknown key; known: {sorted(CHANNEL_KEYS)}")
-    for k in ("name", "response", "corridor", "plot_unit"):
-        if k not in c:
-            raise file_error(src, f"{where}.{k}", "missing")
+    check_table(src, where, c, CHANNEL_KEYS, ("name", "response", "corridor", "plot_unit"),
+                not_table="expected a [[channels]] table")
     name, field = c["name"], c["response"]
     where = f"channels[{i}] ({name})"
     if field not in conversion.FIELDS:

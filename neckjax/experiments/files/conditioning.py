@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from neckjax.experiments.files.sources import Source
-from neckjax.experiments.files.types import file_error
+from neckjax.experiments.files.types import check_table, file_error
 
 
 def prepare_pulse(t, ax, az=None, theta=None, *, name, source, dt=1e-4, cfc=60,
@@ -46,15 +46,9 @@ INPUT_KEYS = {"dt", "cfc", "zero_offset", "drop_before", "drop_after", "t_end", 
 def read_input(raw, src, base, name):
     """The T1 input pulse of an experiment file's ``[input]`` section (sources in lab axes)."""
     inp = raw.get("input")
-    if not isinstance(inp, dict):
-        raise file_error(src, "input", "missing [input] section (the T1 input pulse)")
-    extra = set(inp) - INPUT_KEYS
-    if extra:
-        raise file_error(src, f"input.{sorted(extra)[0]}",
-                         f"unknown key; known: {sorted(INPUT_KEYS)}")
-    for k in ("dt", "cfc", "zero_offset", "ax"):
-        if k not in inp:
-            raise file_error(src, f"input.{k}", "missing (no default)")
+    check_table(src, "input", inp, INPUT_KEYS, ("dt", "cfc", "zero_offset", "ax"),
+                not_table="missing [input] section (the T1 input pulse)",
+                missing="missing (no default)")
     dt = inp["dt"]
     if not isinstance(dt, (int, float)) or not 0 < dt <= 1e-2:
         raise file_error(src, "input.dt", f"resampling step in s, 0 < dt <= 0.01, got {dt!r}")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from neckjax.experiments.files.channels import read_channel
 from neckjax.experiments.files.conditioning import read_input
-from neckjax.experiments.files.types import Experiment, file_error
+from neckjax.experiments.files.types import Experiment, check_table, file_error
 
 SECTIONS = {"experiment", "rating", "input", "channels"}
 EXPERIMENT_KEYS = {"name", "title", "plane", "dataset", "reference", "notes", "window"}
@@ -26,15 +26,8 @@ def load_experiment_file(path: str | Path) -> Experiment:
     if extra:
         raise file_error(src, sorted(extra)[0], f"unknown section; known: {sorted(SECTIONS)}")
     e = raw.get("experiment")
-    if not isinstance(e, dict):
-        raise file_error(src, "experiment", "missing [experiment] section")
-    extra = set(e) - EXPERIMENT_KEYS
-    if extra:
-        raise file_error(src, f"experiment.{sorted(extra)[0]}",
-                         f"unknown key; known: {sorted(EXPERIMENT_KEYS)}")
-    for k in ("name", "plane", "window"):
-        if k not in e:
-            raise file_error(src, f"experiment.{k}", "missing")
+    check_table(src, "experiment", e, EXPERIMENT_KEYS, ("name", "plane", "window"),
+                not_table="missing [experiment] section")
     if e["plane"] not in ("sagittal", "frontal"):
         raise file_error(src, "experiment.plane", f"'sagittal' or 'frontal', got {e['plane']!r}")
     w = e["window"]

@@ -66,3 +66,17 @@ class ExperimentFileError(ValueError):
 def file_error(src, where, msg) -> ExperimentFileError:
     """``ExperimentFileError("FILE: KEY: MSG")``."""
     return ExperimentFileError(f"{src}: {where}: {msg}")
+
+
+def check_table(src, where: str, table, known, required, *, not_table: str, missing: str = "missing"):
+    """Check one TOML table of an experiment file: a table (else ``not_table``), no key outside
+    ``known`` (the error lists them), every key of ``required`` present (else ``missing``)."""
+    if not isinstance(table, dict):
+        raise file_error(src, where, not_table)
+    extra = set(table) - set(known)
+    if extra:
+        raise file_error(src, f"{where}.{sorted(extra)[0]}", f"unknown key; known: {sorted(known)}")
+    for k in required:
+        if k not in table:
+            raise file_error(src, f"{where}.{k}", missing)
+    return table
