@@ -232,6 +232,7 @@ def test_gradient_matches_finite_differences_for_every_leaf():
     assert checked >= 10  # most leaves influence the response (axial ones do not in 1-DOF)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_vmap_over_parameter_sets_equals_loop_and_no_recompile():
     case = nj.builtin("rear-32kmh")
     base = nj.sagittal()
@@ -274,9 +275,9 @@ def test_bad_parameters_and_options():
     short = eqx.tree_at(lambda q: q.length, p, p.length.at[0].set(0.0))
     with pytest.raises(ValueError, match="'length'.*m"):
         short.validate()
-    with pytest.raises(ValueError, match="unknown law"):
+    with pytest.raises(ValueError, match=r"RunConfig.law must be one of .*got 'linear'"):
         nj.simulate(p, nj.builtin("rear-32kmh").pulse, law="linear")
-    with pytest.raises(ValueError, match="unknown model"):
+    with pytest.raises(ValueError, match=r"RunConfig.model must be one of .*got '3dof'"):
         nj.simulate(p, nj.builtin("rear-32kmh").pulse, model="3dof")
     with pytest.raises(ValueError, match="trailing shape"):
         nj.NeckParams(**{**{k: getattr(p, k) for k in p.to_dict()["values"]}, "mass": jnp.ones(7)})

@@ -151,6 +151,7 @@ def small_dynamic_problem():
     return prob
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_loss_gradient_matches_finite_differences(small_dynamic_problem):
     """Corridor + soft-rating + prior loss: reverse mode through the forward-mode Jacobian."""
     prob = small_dynamic_problem

@@ -97,6 +97,7 @@ def _every_leaf_check(p, *, fd_rtol=1e-10, **kw):
         assert abs(rev - fd) <= 1e-3 * abs(fd), (rev, fd)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_reverse_mode_recomputing_steps_equals_forward_mode_for_every_leaf():
     _every_leaf_check(P0)
 

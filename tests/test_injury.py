@@ -192,6 +192,7 @@ def test_criteria_vmappable_on_batch():
     assert out["IVNIC_C0-C1"].shape == (2,)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_nic_gradient_wrt_damping_matches_central_differences():
     """dNIC/ds for c_rot -> s·c_rot on the rear 32 km/h case (120 ms), forward mode vs central FD."""
     case = nj.builtin("rear-32kmh")

@@ -35,7 +35,7 @@ def test_state_layout_and_options():
     assert initial_state("1dof", muscles="reflex").shape == (18 + muscles.N_STATES,)
     with pytest.raises(ValueError, match="unknown muscles"):
         HeadNeck(nj.sagittal(), _rest_pulse(), muscles="hill")
-    with pytest.raises(ValueError, match="unknown muscles"):
+    with pytest.raises(ValueError, match=r"RunConfig.muscles must be one of .*got 'active'"):
         nj.simulate(nj.sagittal(), _rest_pulse(), muscles="active")
 
 
@@ -200,6 +200,7 @@ def test_static_equilibrium_with_gravity_tone_and_cocontraction(tone):
         assert float(y[n - 1]) > float(y0[n - 1]) + 1e-3
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_power_balance_with_muscles_tone_cocontraction_and_t1_rotation():
     """T + V + E_diss = work_in (field + T1 rotation + muscle work) along a rear pulse with T1
     rotation, with tone and co-contraction (whose energy is in V); the muscles do real work."""

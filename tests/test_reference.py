@@ -105,7 +105,7 @@ def _errors(model, law, rotation, limits="smooth", case="rear-32kmh"):
 
 
 _COMBOS = [
-    pytest.param("1dof", "camacho", True, id="1dof-camacho-rot"),
+    pytest.param("1dof", "camacho", True, id="1dof-camacho-rot", marks=pytest.mark.slow),
     pytest.param("1dof", "camacho", False, id="1dof-camacho", marks=pytest.mark.slow),
     pytest.param("1dof", "thesis", False, id="1dof-thesis", marks=pytest.mark.slow),
     pytest.param("1dof", "thesis", True, id="1dof-thesis-rot", marks=pytest.mark.slow),
@@ -172,6 +172,7 @@ def test_reference_input_interpolation_matches_pulse():
         np.testing.assert_allclose(inp.rotation(t), (float(b), float(bd), float(bdd)), rtol=1e-10, atol=1e-10)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 @pytest.mark.parametrize("model", ["1dof", "2dof"])
 def test_reference_generalized_forces_equal_vector_statics(model):
     """Reference self-check by vector statics at a random configuration (no velocity, no rotation):

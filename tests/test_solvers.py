@@ -75,6 +75,7 @@ def test_second_order_reduction_equals_full_system():
         np.testing.assert_allclose(red, full, rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_unrolled_lu_matches_lapack():
     rng = np.random.default_rng(3)
     for n in (1, 3, 10):
@@ -96,7 +97,7 @@ def test_bad_solver_options_raise_naming_the_option():
         Rodas5P(linear_solver="qr")
     with pytest.raises(ValueError, match="second_order"):
         Rodas5P(second_order=0)
-    with pytest.raises(ValueError, match="unknown solver 'rk4'"):
+    with pytest.raises(ValueError, match=r"RunConfig.solver must be one of .*got 'rk4'"):
         nj.simulate(nj.sagittal(), nj.builtin("rear-32kmh").pulse, t_end=0.01, solver="rk4")
 
 
@@ -293,6 +294,7 @@ def test_field_jacobian_is_differentiable_in_the_parameters(model, muscles):
     np.testing.assert_allclose(grad, fd, rtol=1e-5)
 
 
+@pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_frozen_tangents_agree_with_exact_forward_mode():
     """Forward-mode Jacobian of head x with respect to 2 parameter factors (rear case, 0-60 ms):
     tangents through a frozen W agree with the exact discrete tangents to 1e-3 of the column scale."""
