@@ -261,3 +261,30 @@ def test_nbdl_subject_pulses_unchanged():
         for f in ("t", "ax", "az", "theta", "spline"):
             np.testing.assert_array_equal(np.asarray(getattr(new[sid], f)),
                                           np.asarray(getattr(old[sid], f)), err_msg=f"{sid}.{f}")
+
+
+def test_experiment_file_numbers_and_choices_use_the_schema_words(tmp_path):
+    """The [input] and [experiment] checks name the file, the key, the expected value and unit in
+    the words of every other configuration format (neckjax.core.schema)."""
+    import re
+    from pathlib import Path
+
+    from neckjax.experiments.files import ExperimentFileError, load_experiment_file
+
+    fixtures = Path(__file__).parent / "fixtures" / "own_test"
+    good = (fixtures / "own_csv.toml").read_text()
+    cases = [
+        (re.sub(r"(?m)^dt = .*$", "dt = 0.5", good), r"input\.dt must be a finite number > 0 and "
+         r"<= 0\.01 \[s\], got 0\.5"),
+        (re.sub(r"(?m)^plane = .*$", 'plane = "axial"', good),
+         r"experiment\.plane must be one of \['sagittal', 'frontal'\].*got 'axial'"),
+        (re.sub(r'(?m)^zero_offset = .*$', 'zero_offset = "mean"', good),
+         r"input\.zero_offset must be one of \['first', 'none'\].*got 'mean'"),
+    ]
+    for text, pattern in cases:
+        assert text != good
+        f = tmp_path / "exp.toml"
+        f.write_text(text)
+        (tmp_path / "sled.csv").write_bytes((fixtures / "sled.csv").read_bytes())
+        with pytest.raises(ExperimentFileError, match=r"exp\.toml: " + pattern):
+            load_experiment_file(f)

@@ -11,7 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from neckjax.experiments.files.sources import Source
-from neckjax.experiments.files.types import check_table, file_error
+from neckjax.core.schema import Spec
+from neckjax.experiments.files.types import check_table, checked, file_error
+
+#: the ``[input]`` keys' specs: resampling step, SAE J211 filter class ("header": the class in
+#: the ISO-MME ax channel's header), zero offset (subtract the first sample or not)
+DT = Spec("float", "s", lo=0.0, lo_open=True, hi=1e-2, help="resampling step")
+CFC = Spec("choice", choices=(60, 180, 600, 1000, "none", "header"), help="SAE J211 class")
+ZERO_OFFSET = Spec("choice", choices=("first", "none"), help="zero offset")
 
 
 def prepare_pulse(t, ax, az=None, theta=None, *, name, source, dt=1e-4, cfc=60,
@@ -49,14 +56,9 @@ def read_input(raw, src, base, name):
     check_table(src, "input", inp, INPUT_KEYS, ("dt", "cfc", "zero_offset", "ax"),
                 not_table="missing [input] section (the T1 input pulse)",
                 missing="missing (no default)")
-    dt = inp["dt"]
-    if not isinstance(dt, (int, float)) or not 0 < dt <= 1e-2:
-        raise file_error(src, "input.dt", f"resampling step in s, 0 < dt <= 0.01, got {dt!r}")
-    if inp["cfc"] not in (60, 180, 600, 1000, "none", "header"):
-        raise file_error(src, "input.cfc", f"SAE J211 class 60, 180, 600, 1000, 'none' or 'header' "
-                         f"(ISO-MME: the class in the ax channel's header), got {inp['cfc']!r}")
-    if inp["zero_offset"] not in ("first", "none"):
-        raise file_error(src, "input.zero_offset", f"'first' or 'none', got {inp['zero_offset']!r}")
+    dt = checked(src, "input.dt", DT, inp["dt"])
+    checked(src, "input.cfc", CFC, inp["cfc"])
+    checked(src, "input.zero_offset", ZERO_OFFSET, inp["zero_offset"])
     q = {"ax": "acceleration", "az": "acceleration", "theta": "angle"}
     srcs = {k: Source(inp[k], src=src, where=f"input.{k}", base=base, quantity=q[k],
                       frames=("lab",), guard_deg=k == "theta") for k in q if k in inp}

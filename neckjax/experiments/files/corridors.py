@@ -11,7 +11,11 @@ from __future__ import annotations
 import numpy as np
 
 from neckjax.experiments.files.guards import check_relative
-from neckjax.experiments.files.types import file_error
+from neckjax.core.schema import Spec
+from neckjax.experiments.files.types import checked, file_error
+
+#: ``kind = "mean_sd"``: the corridor is mean ± k·SD
+SD_MULTIPLIER = Spec("float", "-", lo=0.0, lo_open=True, help="SD multiplier k")
 
 
 def build_corridor(co, *, source, src, where, quantity, model_frame, subjects):
@@ -23,9 +27,7 @@ def build_corridor(co, *, source, src, where, quantity, model_frame, subjects):
     kind = co.get("kind") if isinstance(co, dict) else None
     kind = co.get("kind") if isinstance(co, dict) else None
     if kind == "mean_sd":
-        k = co.get("k")
-        if not isinstance(k, (int, float)) or k <= 0:
-            raise file_error(src, f"{where}.corridor.k", f"SD multiplier > 0, got {k!r}")
+        k = checked(src, f"{where}.corridor.k", SD_MULTIPLIER, co.get("k"))
         if "source" in co:
             s = source(co["source"], "corridor.source")
             if s.frame != model_frame:

@@ -8,9 +8,11 @@ from pathlib import Path
 
 from neckjax.experiments.files.channels import read_channel
 from neckjax.experiments.files.conditioning import read_input
-from neckjax.experiments.files.types import Experiment, check_table, file_error
+from neckjax.core.schema import Spec
+from neckjax.experiments.files.types import Experiment, check_table, checked, file_error
 
 SECTIONS = {"experiment", "rating", "input", "channels"}
+PLANE = Spec("choice", choices=("sagittal", "frontal"), help="parameter plane")
 EXPERIMENT_KEYS = {"name", "title", "plane", "dataset", "reference", "notes", "window"}
 
 
@@ -28,8 +30,7 @@ def load_experiment_file(path: str | Path) -> Experiment:
     e = raw.get("experiment")
     check_table(src, "experiment", e, EXPERIMENT_KEYS, ("name", "plane", "window"),
                 not_table="missing [experiment] section")
-    if e["plane"] not in ("sagittal", "frontal"):
-        raise file_error(src, "experiment.plane", f"'sagittal' or 'frontal', got {e['plane']!r}")
+    checked(src, "experiment.plane", PLANE, e["plane"])
     w = e["window"]
     if not (isinstance(w, list) and len(w) == 2 and isinstance(w[0], (int, float))
             and (w[1] == "corridors" or isinstance(w[1], (int, float)))):

@@ -80,3 +80,15 @@ def check_table(src, where: str, table, known, required, *, not_table: str, miss
         if k not in table:
             raise file_error(src, f"{where}.{k}", missing)
     return table
+
+
+def checked(src, where: str, spec, value):
+    """``value`` checked against a :class:`neckjax.core.schema.Spec`, in the words every
+    configuration format uses (``FILE: key must be ... [unit], got v``), as an
+    :class:`ExperimentFileError`."""
+    from neckjax.core import schema
+
+    try:
+        return schema.check(f"{src}: {where}", spec, value)
+    except schema.SchemaError as e:
+        raise ExperimentFileError(str(e)) from None
