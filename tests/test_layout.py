@@ -32,9 +32,8 @@ LAYERS = {
     "cli": 6,
     "": 7,
 }
-#: (module, private name it may use) exceptions: the Rodas base class gets its public name
-#: ``neckjax.solvers.choice.Rodas`` there until rosenbrock.py itself is renamed
-PRIVATE_ALLOWED = {("neckjax.solvers.choice", "from neckjax.solvers.rosenbrock import _Rodas")}
+#: (module, private name it may use) exceptions: none
+PRIVATE_ALLOWED: set[tuple[str, str]] = set()
 MAX_LINES = 500
 #: modules allowed over MAX_LINES until they are split (this list only shrinks)
 OVERSIZED: set[str] = set()

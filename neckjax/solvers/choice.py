@@ -24,8 +24,8 @@ import diffrax
 from neckjax.solvers.rosenbrock import Rodas4, Rodas5P
 
 # ``Rodas``: the base class of the Rodas (Rosenbrock) solvers; an instance of this family gets the
-# Rodas step-size controller. rosenbrock.py names it ``_Rodas``; this is its public name.
-from neckjax.solvers.rosenbrock import _Rodas as Rodas
+# Rodas step-size controller
+from neckjax.solvers.rosenbrock import Rodas
 
 SOLVERS = ("rodas5p", "rodas5p-batch", "rodas4", "kvaerno5", "kvaerno5-diffrax")
 DEFAULT_SOLVER = "rodas5p"

@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 from diffrax._local_interpolation import AbstractLocalInterpolation
 
-__all__ = ["Rodas5P", "Rodas4", "RodasInterpolation", "RosenbrockTableau"]
+__all__ = ["Rodas", "Rodas5P", "Rodas4", "RodasInterpolation", "RosenbrockTableau"]
 
 
 class RosenbrockTableau(eqx.Module):
@@ -257,8 +257,8 @@ def _field_value_and_jacobian(terms):
     return vaj
 
 
-class _Rodas(diffrax.AbstractAdaptiveSolver):
-    """Shared step of the Rodas solvers (see the module docstring)."""
+class Rodas(diffrax.AbstractAdaptiveSolver):
+    """Shared step of the Rodas solvers (see the module docstring); the base class of the family."""
 
     tableau: ClassVar[RosenbrockTableau]
     term_structure: ClassVar = diffrax.AbstractTerm
@@ -384,7 +384,7 @@ class _Rodas(diffrax.AbstractAdaptiveSolver):
         return y1, y_error, dense_info, None, diffrax.RESULTS.successful
 
 
-class Rodas5P(_Rodas):
+class Rodas5P(Rodas):
     """Rodas5P (Steinebach 2023): 8 stages, order 5(4), L-stable, stiffly accurate, dense order 4.
 
     **Arguments:** ``second_order`` (int or None): the state is (q, dq/dt, other) with this many
@@ -395,7 +395,7 @@ class Rodas5P(_Rodas):
     tableau: ClassVar[RosenbrockTableau] = RODAS5P
 
 
-class Rodas4(_Rodas):
+class Rodas4(Rodas):
     """Rodas4 (Hairer & Wanner 1996): 6 stages, order 4(3), L-stable, stiffly accurate, dense order 3.
 
     Arguments as :class:`Rodas5P`.
