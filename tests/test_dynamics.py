@@ -37,7 +37,8 @@ def _combinations(fast):
 @pytest.mark.parametrize("model, law", _combinations(fast=("1dof", "camacho")))
 def test_energy_conserved_without_damping_and_input(model, law):
     """No damping, no pulse, an initial kick that drives several joints into their smooth stops:
-    E_kin + V must stay constant (relative drift < 1e-8 over 0.4 s, dozens of stop contacts)."""
+    E_kin + V must stay constant (relative drift < 1e-8 over 1 s; with the thesis law the kick
+    reaches a stop only after 0.4 s)."""
     params = _undamped(nj.sagittal())
     field = HeadNeck(params, _rest_pulse(), model=model, law=law, limits="smooth")
     n = n_coords(model)
@@ -47,8 +48,8 @@ def test_energy_conserved_without_damping_and_input(model, law):
     if model == "2dof":
         y0 = y0.at[n + N_LINKS : 2 * n].set(20.0)  # axial rates, scaled units (mm/s)
     sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 0.4, 1e-5, y0,
-        saveat=diffrax.SaveAt(ts=jnp.linspace(0, 0.4, 81)),
+        diffrax.ODETerm(field), diffrax.Dopri8(), 0.0, 1.0, 1e-5, y0,
+        saveat=diffrax.SaveAt(ts=jnp.linspace(0, 1, 201)),
         stepsize_controller=diffrax.PIDController(rtol=1e-12, atol=1e-14),
         max_steps=200_000,
     )  # fmt: skip
