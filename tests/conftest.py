@@ -127,3 +127,29 @@ def pytest_collection_modifyitems(config, items):
         if item.get_closest_marker("e2e") is not None and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.slow)
         TIER_MARKS[item.nodeid] = frozenset(m.name for m in item.iter_markers())
+    # the slow tier's most direct correctness checks first, so a time budget (below) cuts the
+    # end-to-end runs before the gradient, reference and round-trip checks
+    items.sort(key=lambda it: _PRIORITY.get(it.path.name, len(_PRIORITY)))
+
+
+_PRIORITY = {name: i for i, name in enumerate([
+    "test_gradients.py", "test_run_config.py", "test_reference.py", "test_thesis_tables.py",
+    "test_dynamics.py", "test_solvers.py", "test_muscles.py", "test_injury.py", "test_fit.py",
+    "test_design.py", "test_sensitivity.py", "test_population.py", "test_fit_resume.py",
+])}
+
+
+# -- CI time budget ----------------------------------------------------------------------------
+# NECKJAX_TEST_BUDGET_S (seconds, per pytest process): once spent, the remaining tests are
+# skipped, each naming the budget, so a run cannot outlast CI's hard time limit. .ci/run sets it
+# for its second command only; unset (the default) runs everything.
+_BUDGET_S = float(os.environ.get("NECKJAX_TEST_BUDGET_S", "0") or 0)
+_START = __import__("time").monotonic()
+
+
+def pytest_runtest_setup(item):
+    import time
+
+    if _BUDGET_S and time.monotonic() - _START > _BUDGET_S:
+        pytest.skip(f"CI time budget NECKJAX_TEST_BUDGET_S={_BUDGET_S:.0f} s spent; this check "
+                    "runs without the budget (python -m pytest -m 'slow or e2e')")
