@@ -44,5 +44,7 @@ def test_notebook_runs_and_its_results_check(path, tmp_path, monkeypatch):
     nb = jupytext.read(path)
     if path.stem in CHECKS:
         nb.cells.append(nbformat.v4.new_code_cell(CHECKS[path.stem]))
-    client = nbclient.NotebookClient(nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}})
+    # kernel start-up gets 300 s (default 60): beside another test worker on 2 cores it can be slow
+    client = nbclient.NotebookClient(nb, timeout=900, startup_timeout=300, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
     client.execute()
