@@ -250,9 +250,12 @@ class DynamicProblem:
         options = dict(self.options)
         if adjoint is None:  # forward-mode Jacobians: Rosenbrock tangents with W held fixed
             options["solver"] = sensitivity_solver(options.get("solver"), options.get("model", "1dof"))
+        # no peak grid: fit targets are values at the target times, never peaks, and a 20 us
+        # grid would be saved (and carried through every Jacobian's tangents) for nothing
         return simulate(
             params, fe.experiment.pulse if pulse is None else pulse, ts=fe.ts if ts is None else ts,
-            adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw, **options)
+            adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw,
+            peak_dt=None, **options)
 
     def _outputs(self, z):
         """Model values at every target point, concatenated (a failed solve gives values whose
