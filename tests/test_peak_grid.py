@@ -22,10 +22,10 @@ CRITERIA = ("NIC", "Nij", "Nkm", "IVNIC", "LIMFRAC", "NTE", "NTF", "NCE", "NCF",
 def test_peak_grid_size():
     assert peak_grid_size(0.0, 0.3) == 16385  # 15000 intervals -> 16384: spacing 18 us <= 20 us
     assert peak_grid_size(0.0, 0.25) == 16385  # same bucket: no new compile
-    assert peak_grid_size(0.0, 0.3, None) == 0
+    assert peak_grid_size(0.0, 0.3, None) == peak_grid_size(0.0, 0.3, 0.0) == 0  # none
     assert peak_grid_size(0.0, 1e3) == PEAK_MAX_SAMPLES
     with pytest.raises(ValueError, match="peak_dt"):
-        peak_grid_size(0.0, 0.3, 0.0)
+        peak_grid_size(0.0, 0.3, -2e-5)
 
 
 def test_refined_peak_on_known_functions():
@@ -96,7 +96,7 @@ def test_criteria_do_not_depend_on_the_save_grid():
 
     coarse, dense = crit(n_save=151), crit(n_save=12001)
     finer = crit(n_save=151, peak_dt=5e-6)  # 65537 samples of the dense output
-    unrefined = crit(n_save=151, peak_dt=None)  # the old behaviour: maxima over the saved samples
+    unrefined = crit(n_save=151, peak_dt=0.0)  # the old behaviour: maxima over the saved samples
     for k in coarse:
         assert coarse[k] == pytest.approx(dense[k], rel=1e-4, abs=1e-12), k
         assert coarse[k] == pytest.approx(finer[k], rel=1e-4, abs=1e-12), k

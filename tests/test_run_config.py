@@ -19,7 +19,8 @@ from neckjax.simulation.config import FIELDS, RunConfig
 
 #: a value away from the default for every field; loose tolerances keep the solves short
 OTHER = {"model": "2dof", "law": "thesis", "limits": "stop", "gravity": True, "muscles": "reflex",
-         "solver": "rodas4", "rtol": 1e-3, "atol": 1e-5, "dt0": 2e-5, "max_steps": 6000}
+         "solver": "rodas4", "rtol": 1e-3, "atol": 1e-5, "dt0": 2e-5, "max_steps": 6000,
+         "peak_dt": 0.0}
 
 
 def _flags(values: dict) -> list[str]:
@@ -68,16 +69,18 @@ def test_old_run_block_loads_with_a_stated_default(tmp_path, capsys):
     p = tmp_path / "params.json"
     old = {"command": "fit", "source": "x.toml", "plane": "sagittal", "model": "1dof",
            "law": "thesis", "limits": "stop", "gravity": False, "solver": "rodas5p",
-           "rtol": 1e-5, "atol": 1e-7, "max_steps": 8192}  # before muscles and dt0 were recorded
+           "rtol": 1e-5, "atol": 1e-7, "max_steps": 8192}  # before muscles, dt0, peak_dt were recorded
     nj.save_params(nj.sagittal(), p, run=old)
     out = tmp_path / "sim"
     assert main(["simulate", "--case", "rear-sled", "--params", str(p), "--t-end", "0.05",
                  "--n-save", "11", "--out", str(out), "--no-plots"]) == 0
     err = capsys.readouterr().err
-    assert f"{p}: run block has no 'muscles', 'dt0' (an older file)" in err
-    assert "using muscles = 'none', dt0 = 1e-05" in err and err.count("\n") == 2  # used + note
+    assert f"{p}: run block has no 'muscles', 'dt0', 'peak_dt' (an older file)" in err
+    assert "using muscles = 'none', dt0 = 1e-05, peak_dt = 2e-05" in err
+    assert err.count("\n") == 2  # used + note
     run = _run(out / "summary.json")
     assert run["law"] == "thesis" and run["muscles"] == "none" and run["dt0"] == 1e-5
+    assert run["peak_dt"] == 2e-5
 
 
 # ---- write -> read -> re-run, command by command ---------------------------------------------

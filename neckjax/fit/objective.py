@@ -255,7 +255,7 @@ class DynamicProblem:
         return simulate(
             params, fe.experiment.pulse if pulse is None else pulse, ts=fe.ts if ts is None else ts,
             adjoint=diffrax.ForwardMode() if adjoint is None else adjoint, throw=throw,
-            peak_dt=None, **options)
+            **{**options, "peak_dt": 0.0})
 
     def _outputs(self, z):
         """Model values at every target point, concatenated (a failed solve gives values whose

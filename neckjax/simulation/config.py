@@ -1,6 +1,6 @@
 """The run configuration: every option that changes a simulated curve, in one frozen object.
 
-A parameter set alone does not reproduce a curve: the model (1-DOF/2-DOF), moment-angle law, joint
+A parameter set alone does not reproduce a curve (or its injury criteria): the model (1-DOF/2-DOF), moment-angle law, joint
 limits, gravity, muscles, ODE solver, tolerances, first step and step budget matter as much (a fit
 at rtol 1e-5 re-simulated at 1e-6 moves the curves; an active-muscle fit re-run as a passive neck
 loses a third of its ISO/TS 18571 score). :class:`RunConfig` holds exactly those options, with the
@@ -19,6 +19,8 @@ rtol        1e-6        relative tolerance [-]
 atol        1e-8        absolute tolerance [rad, rad/s, m, m/s]
 dt0         1e-5        first step [s]
 max_steps   16384       solver step budget [steps]
+peak_dt     2e-5        largest spacing of the peak grid the criteria and peaks come from [s]
+                        (neckjax.simulation.simulate); 0: none, they come from the save times
 ==========  ==========  =========================================================================
 
 The time grid (``t_end``, ``n_save``/``ts``) is not part of it: the solution at a time does not
@@ -54,10 +56,13 @@ from neckjax.model.muscles import MUSCLES
 from neckjax.model.stiffness import LAWS, LIMITS
 from neckjax.solvers.choice import DEFAULT_SOLVER, SOLVERS
 
-__all__ = ["RunConfig", "FORMAT_DEFAULTS", "add_arguments", "from_args", "resolve", "parse_table",
+__all__ = ["RunConfig", "PEAK_DT", "FORMAT_DEFAULTS", "add_arguments", "from_args", "resolve", "parse_table",
            "read_record", "FIELDS"]
 
 _f = schema.field
+#: [s] largest spacing of the peak grid: the criteria of rear-32kmh and frontal-15g are within 2.2e-5
+#: of a 2.3 us grid at it, 3.1e-4 at 3.7e-5 s (stop contacts are short; tests/test_peak_grid.py)
+PEAK_DT = 2e-5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +95,9 @@ class RunConfig:
                          help="first solver step"))
     max_steps: int = _f(Spec("int", "steps", 16384, lo=1,
                              help="most solver steps before giving up"))
+    peak_dt: float = _f(Spec("float", "s", PEAK_DT, lo=0.0, hi=0.01,
+                             help="largest spacing of the peak grid the criteria and peaks come "
+                                  "from (0: none, they come from the save times)"))
 
     def __post_init__(self):
         for k, s in schema.specs(type(self)).items():

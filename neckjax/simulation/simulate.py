@@ -33,7 +33,7 @@ from neckjax.core.arrays import asarray
 from neckjax.core.errors import lenient_errors
 from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
 from neckjax.model.params import NeckParams
-from neckjax.simulation.config import RunConfig
+from neckjax.simulation.config import PEAK_DT, RunConfig
 from neckjax.simulation.pulse import Pulse
 from neckjax.solvers.choice import (
     DEFAULT_SOLVER, Rodas, check_solver_name, make_controller, make_solver,
@@ -42,21 +42,18 @@ from neckjax.solvers.replay import diffeqsolve_on_forward_grid
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
 
-#: [s] largest spacing of the peak grid: the criteria of rear-32kmh and frontal-15g are within 2.2e-5
-#: of a 2.3 us grid at it, 3.1e-4 at 3.7e-5 s (stop contacts are short; tests/test_peak_grid.py)
-PEAK_DT = 2e-5
 #: most samples of the peak grid (2**17 + 1: 2.6 s at PEAK_DT; longer runs get a coarser grid)
 PEAK_MAX_SAMPLES = 2**17 + 1
 
 
 def peak_grid_size(t0: float, t1: float, peak_dt: float | None = PEAK_DT) -> int:
     """Samples of the peak grid on [t0, t1] [s]: 2^k + 1 with spacing <= ``peak_dt`` [s], at most
-    :data:`PEAK_MAX_SAMPLES`; 0 (no peak grid) for ``peak_dt=None``. Powers of two keep the
+    :data:`PEAK_MAX_SAMPLES`; 0 (no peak grid) for ``peak_dt`` 0 or None. Powers of two keep the
     compiled solve shared between nearby end times (the size is static)."""
-    if peak_dt is None:
+    if peak_dt is None or (isinstance(peak_dt, (int, float)) and peak_dt == 0):
         return 0
     if not (isinstance(peak_dt, (int, float)) and peak_dt > 0 and math.isfinite(peak_dt)):
-        raise ValueError(f"peak_dt must be a positive number of seconds or None, got {peak_dt!r}")
+        raise ValueError(f"peak_dt must be a positive number of seconds (0: none), got {peak_dt!r}")
     n = max(2, math.ceil((float(t1) - float(t0)) / float(peak_dt) - 1e-9))
     return min(2 ** math.ceil(math.log2(n)) + 1, PEAK_MAX_SAMPLES)
 
@@ -238,7 +235,7 @@ def simulate(
     max_steps: int | None = None,
     throw: bool = True,
     muscles: str | None = None,
-    peak_dt: float | None = PEAK_DT,
+    peak_dt: float | None = None,
 ) -> Response:
     """Simulate the head-neck response to a T1 pulse.
 
@@ -269,8 +266,8 @@ def simulate(
     - ``muscles``: ``"none"`` (passive, the thesis model) or ``"reflex"`` (closed-loop active neck
       muscles with neural delay, :mod:`neckjax.model.muscles`; its gains are ``params`` leaves).
     - ``peak_dt`` [s]: largest spacing of the peak grid from which the criteria and peaks are
-      taken (module doc; :func:`peak_grid_size`); ``None``: no peak grid (they then come from the
-      save times).
+      taken (module doc; :func:`peak_grid_size`; ``None`` = the config's, default
+      :data:`PEAK_DT`); ``0``: no peak grid (they then come from the save times).
     - ``throw``: raise on solver failure; with ``False`` the failure is in ``Response.result``
       (needed for batches, where one failed member must not kill the others).
     """
@@ -282,19 +279,8 @@ def simulate(
     if pulse.name != "":  # the name is static metadata: without this every name would recompile
         pulse = copy.copy(pulse)
         object.__setattr__(pulse, "name", "")
-    if ts is None:
-        t1 = float(pulse.t_last) if t_end is None else float(t_end)
-        if not t1 > t0:
-            raise ValueError(f"t_end must be > t0 = {t0} s, got {t1} s")
-        ts = np.linspace(t0, t1, int(n_save))  # NumPy: no compiled program (core.arrays)
-        n_fine = peak_grid_size(t0, t1, peak_dt)
-    else:
-        ts = asarray(ts, dtype=float)
-        t1 = ts[-1]
-        # a traced grid has no static length for the peak grid: the criteria use the save times
-        n_fine = 0 if isinstance(ts, jax.core.Tracer) else peak_grid_size(t0, float(t1), peak_dt)
     given = dict(model=model, law=law, limits=limits, gravity=gravity, muscles=muscles,
-                 rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps,
+                 rtol=rtol, atol=atol, dt0=dt0, max_steps=max_steps, peak_dt=peak_dt,
                  solver=solver if isinstance(solver, str) else None)
     given = {k: v for k, v in given.items() if v is not None}
     if "gravity" in given and not isinstance(given["gravity"], bool):
@@ -305,6 +291,18 @@ def simulate(
         if k in given and not isinstance(given[k], (int, float)):
             del given[k]
     cfg = (RunConfig() if config is None else config).replace(**given)
+    if ts is None:
+        t1 = float(pulse.t_last) if t_end is None else float(t_end)
+        if not t1 > t0:
+            raise ValueError(f"t_end must be > t0 = {t0} s, got {t1} s")
+        ts = np.linspace(t0, t1, int(n_save))  # NumPy: no compiled program (core.arrays)
+        n_fine = peak_grid_size(t0, t1, cfg.peak_dt)
+    else:
+        ts = asarray(ts, dtype=float)
+        t1 = ts[-1]
+        # a traced grid has no static length for the peak grid: the criteria use the save times
+        n_fine = (0 if isinstance(ts, jax.core.Tracer)
+                  else peak_grid_size(t0, float(t1), cfg.peak_dt))
     model, law, limits, gravity, muscles = cfg.model, cfg.law, cfg.limits, cfg.gravity, cfg.muscles
     max_steps = cfg.max_steps
     rtol = cfg.rtol if "rtol" in given or rtol is None else rtol
