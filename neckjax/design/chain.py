@@ -36,7 +36,7 @@ class ChainOptions(eqx.Module):
 
     Attributes:
         force_model, n_cells, opts: crush curve (:func:`neckjax.design.absorber.crush_curve`).
-        model, law, limits, gravity, muscles, solver, rtol, atol, dt0, max_steps: the neck's
+        model, law, limits, gravity, muscles, solver, rtol, atol, dt0, max_steps, peak_dt: the neck's
             :class:`~neckjax.simulation.config.RunConfig` fields (:attr:`run`), defaults
             ``FORMAT_DEFAULTS["design"]`` (rtol 1e-4, atol 1e-6, else the RunConfig defaults).
         t_end: end of the neck simulation [s]; all criteria are taken over ``[0, t_end]``
@@ -64,13 +64,14 @@ class ChainOptions(eqx.Module):
     gravity: bool = eqx.field(static=True, default=_RUN.gravity)
     muscles: str = eqx.field(static=True, default=_RUN.muscles)
     dt0: float = eqx.field(static=True, default=_RUN.dt0)
+    peak_dt: float = eqx.field(static=True, default=_RUN.peak_dt)
 
     @property
     def run(self) -> RunConfig:
         """The neck's run configuration (validated; recorded in ``neckjax design``'s summary)."""
         return RunConfig(model=self.model, law=self.law, limits=self.limits, gravity=self.gravity,
                          muscles=self.muscles, solver=self.solver, rtol=self.rtol, atol=self.atol,
-                         dt0=self.dt0, max_steps=self.max_steps)
+                         dt0=self.dt0, max_steps=self.max_steps, peak_dt=self.peak_dt)
 
 
 _DEFAULT = ChainOptions()
