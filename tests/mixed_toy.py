@@ -53,3 +53,10 @@ def jac_fn(u, m_per=20):
 
     f = jax.jit(jax.vmap(one))
     return lambda Phi: f(Phi, jnp.asarray(u))
+
+
+def fwd_fn(u, m_per=20):
+    """The predictions of :func:`jac_fn` without derivatives (LM trial points)."""
+    t = jnp.asarray(layout(m_per)[0])
+    f = jax.jit(jax.vmap(lambda z, ui: predict(z, ui, t)))
+    return lambda Phi: f(Phi, jnp.asarray(u))

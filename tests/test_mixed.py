@@ -122,6 +122,29 @@ def test_variances_to_zero_reproduce_pooled_fit():
     assert np.max(np.abs(fit.b)) < 1e-5  # EBEs pinned at 0 (well below ω = 1e-5)
 
 
+def test_forward_solve_trials_give_the_same_fit_with_fewer_jacobians(fitted):
+    """With ``fwd_fn`` an LM trial point costs a forward solve only: the fit is the same (the same
+    accepted steps), and the Jacobians are exactly the start plus one per accepted step."""
+    data, u, _, ref = fitted
+    fit = fit_mixed(toy.jac_fn(u), data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=15, ar1=False,
+                    fwd_fn=toy.fwd_fn(u))
+    np.testing.assert_allclose(fit.beta, ref.beta, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(fit.theta, ref.theta, rtol=1e-6, atol=1e-8)
+    assert fit.ofv == pytest.approx(ref.ofv, rel=1e-10)
+    assert fit.forward_solves >= fit.jacobians - 1 > 0
+    assert fit.jacobians <= ref.jacobians
+
+
+def test_warm_started_refit_needs_few_iterations(fitted):
+    """A fit started from a converged fit's β, EBEs and θ converges again at once (two outer
+    iterations: the OFV test needs a previous value) at the same estimates."""
+    data, u, _, ref = fitted
+    fit = fit_mixed(toy.jac_fn(u), data, toy.RIDX, ref.beta, max_outer=15, ar1=False,
+                    b0=ref.b, theta0=ref.theta, fwd_fn=toy.fwd_fn(u))
+    assert fit.converged and len(fit.history) <= 2
+    np.testing.assert_allclose(fit.beta, ref.beta, atol=1e-4)
+
+
 def test_batched_ebes_equal_per_subject_solves(fitted):
     """The joint (vmapped) PNLS solve gives each subject the EBE of a separate MAP solve of that
     subject alone at the fitted β, Ω and σ (vmap = loop for the inner optima)."""

@@ -212,6 +212,7 @@ class MixedFit:
     history: list  #: per outer iteration: dict(ofv, lme, theta)
     converged: bool
     jacobians: int  #: jac_fn calls
+    forward_solves: int = 0  #: fwd_fn calls (LM trial points)
 
 
 def _no_prior(beta):
@@ -265,14 +266,19 @@ def _solve_lm(H, g, lam):
 def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable | None = None,
               full: bool = False, ar1: bool = True, omega0: float = 0.1, theta0=None,
               fixed_theta=(), max_outer: int = 8, pnls_steps: int = 3, tol: float = 1e-2,
-              ofv_tol: float = 0.05, log=None) -> MixedFit:
+              ofv_tol: float = 0.05, fwd_fn: Callable | None = None, b0=None,
+              pnls_rtol: float = 1e-6, log=None) -> MixedFit:
     """FOCE fit (module docstring).
 
     ``jac_fn(Phi)`` → ``(J, f)``: for Phi (n, p) the Jacobians (n, m, p) and predictions (n, m),
-    one batched call; non-finite values mark a failed solve (the LM step is rejected). ``ridx``:
-    indices of the random-effect entries of φ. ``prior(β)`` → prior residuals (jax). ``fixed_theta``:
-    indices of θ held at ``theta0`` (e.g. ω → 0 to reproduce a pooled fit). Converged when an
-    outer iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol``."""
+    one batched call; non-finite values mark a failed solve (the LM step is rejected). ``fwd_fn(Phi)``
+    → f (optional, the same predictions without derivatives): LM trial points are then forward
+    solves only, and a Jacobian is computed only where a step is accepted. ``ridx``: indices of the
+    random-effect entries of φ. ``prior(β)`` → prior residuals (jax). ``fixed_theta``: indices of θ
+    held at ``theta0`` (e.g. ω → 0 to reproduce a pooled fit). ``b0``: start EBEs (n, q), e.g. of a
+    previous fit (default 0). A PNLS stage ends after ``pnls_steps`` accepted LM steps or when a
+    step lowers its cost by less than the fraction ``pnls_rtol``. Converged when an outer
+    iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol``."""
     from scipy.optimize import minimize
 
     ridx = np.asarray(ridx, int)
@@ -285,13 +291,17 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
     E = np.zeros((p, q))
     E[ridx, np.arange(q)] = 1.0
     beta = np.asarray(beta0, float).copy()
-    b = np.zeros((n, q))
-    counter = {"jac": 0}
+    b = np.zeros((n, q)) if b0 is None else np.asarray(b0, float).reshape(n, q).copy()
+    counter = {"jac": 0, "fwd": 0}
 
     def evaluate(beta, b):
         counter["jac"] += 1
         J, f = jac_fn(jnp.asarray(beta[None, :] + b @ E.T))
         return np.asarray(J), np.asarray(f)
+
+    def forward(beta, b):
+        counter["fwd"] += 1
+        return np.asarray(fwd_fn(jnp.asarray(beta[None, :] + b @ E.T)))
 
     J, f = evaluate(beta, b)
     if not np.all(np.isfinite(f)):
@@ -329,8 +339,16 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
             for _try in range(4):
                 step = _solve_lm(H, g, lam)
                 beta_t, b_t = beta + step[:p], b + step[p:].reshape(n, q)
-                J_t, f_t = evaluate(beta_t, b_t)
-                if np.all(np.isfinite(f_t)) and np.all(np.isfinite(J_t)):
+                if fwd_fn is not None:  # trial: a forward solve; the residuals need no Jacobian
+                    f_t = forward(beta_t, b_t)
+                    ok = np.all(np.isfinite(f_t)) and float(
+                        np.sum(np.asarray(stacked(theta, f_t, J, beta_t, b_t)[0]) ** 2)) < cost
+                    if ok:
+                        J_t, f_t = evaluate(beta_t, b_t)
+                else:
+                    J_t, f_t = evaluate(beta_t, b_t)
+                    ok = True
+                if ok and np.all(np.isfinite(f_t)) and np.all(np.isfinite(J_t)):
                     r_t, Jr_t = (np.asarray(a) for a in stacked(theta, f_t, J_t, beta_t, b_t))
                     if float(r_t @ r_t) < cost:
                         rel = (cost - float(r_t @ r_t)) / max(cost, 1e-300)
@@ -339,7 +357,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                         accepted = True
                         break
                 lam *= 4.0
-            if not accepted or rel < 1e-6:
+            if not accepted or rel < pnls_rtol:
                 break
         # 2. LME step on the linearisation at the PNLS optimum
         args = linearised(beta, b, f, J)
@@ -366,10 +384,12 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         ofv = float(ofv_fn(jnp.asarray(theta), jnp.asarray(f), jnp.asarray(J), jnp.asarray(b),
                            prior_f(jnp.asarray(beta))))
         history.append({"outer": outer, "ofv": ofv, "lme": lme_value, "pnls_cost": cost,
-                        "max_dtheta": dtheta, "jacobians": counter["jac"]})
+                        "max_dtheta": dtheta, "jacobians": counter["jac"],
+                        "forward_solves": counter["fwd"]})
         if log:
             log(f"mixed: outer {outer}: OFV {ofv:.6g} (LME {lme_value:.6g}), "
-                f"max |Δθ| {dtheta:.3g}, {counter['jac']} Jacobians")
+                f"max |Δθ| {dtheta:.3g}, {counter['jac']} Jacobians, {counter['fwd']} forward "
+                "solves")
         if ofv_old is not None and abs(ofv_old - ofv) < ofv_tol and dtheta < tol:
             converged = True
             break
@@ -379,7 +399,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
     Hfull = np.asarray(jax.hessian(lambda th: lme(th, *args)[0])(jnp.asarray(theta)))
     cov_theta = _covariance(Hfull, free, vp.size)
     return MixedFit(beta, b, theta, ofv, np.asarray(cov_beta), cov_theta, f, J, history,
-                    converged, counter["jac"])
+                    converged, counter["jac"], counter["fwd"])
 
 
 def _covariance(H, free, size, rel=1e-9):

@@ -13,6 +13,10 @@ experiments all use ``inputs = "subjects"``, plus a ``[mixed]`` table:
                       serial correlation, :func:`neckjax.fit.mixed_run.serial_inflation`)
 ``omega0``            start SD of every random effect (z units, default 0.1)
 ``max_outer``         Lindstrom-Bates iterations (default 6); ``pnls_steps`` LM steps in each (2)
+``ofv_tol``           converged when an iteration changes the OFV by less than this (default
+                      0.05) and every variance parameter by less than ``theta_tol`` (0.01)
+``pnls_rtol``         a PNLS stage ends early when an LM step lowers its cost by less than
+                      this fraction (default 1e-6)
 ``drop_unsupported``  refit without the random effects the data cannot support (default true)
 ``omega_min``         ω below this (z units) is "not supported" (default 0.02)
 ``rse_max``           SE(log ω) above this is "not supported" (default 1.0: ω within a factor e)
@@ -36,7 +40,8 @@ __all__ = ["MIXED_DEFAULTS", "MixedConfig", "load_mixed", "is_mixed", "SubjectPr
 
 MIXED_DEFAULTS = {"random": [], "covariance": "diagonal", "residual": "ar1", "omega0": 0.1,
                   "max_outer": 6, "pnls_steps": 2, "drop_unsupported": True, "omega_min": 0.02,
-                  "rse_max": 1.0, "vpc_subjects": 1000, "seed": 0, "posterior_draws": 200}
+                  "rse_max": 1.0, "vpc_subjects": 1000, "seed": 0, "posterior_draws": 200,
+                  "ofv_tol": 0.05, "theta_tol": 0.01, "pnls_rtol": 1e-6}
 
 
 class MixedConfig:
@@ -99,6 +104,8 @@ def load_mixed(path_or_name, *, run: dict | None = None) -> MixedConfig:
     if m["residual"] not in ("ar1", "iid"):
         raise _err(src, "mixed.residual", f"'ar1' or 'iid', got {m['residual']!r}")
     for key, lo, integer in (("omega0", 0.0, False), ("max_outer", 1, True),
+                             ("ofv_tol", 0.0, False), ("theta_tol", 0.0, False),
+                             ("pnls_rtol", 0.0, False),
                              ("pnls_steps", 1, True), ("omega_min", 0.0, False),
                              ("rse_max", 0.0, False), ("vpc_subjects", 1, True),
                              ("seed", 0, True), ("posterior_draws", 1, True)):
@@ -143,7 +150,8 @@ class SubjectProblem:
 
     ``data`` (:class:`~neckjax.fit.mixed.MixedData`): every subject's own curves at the target
     points; ``jac_fn(Phi)`` → (J, f): one vmapped forward-mode solve of all subjects, each with
-    its own parameter vector φ_i (optimiser scale) and its own T1 input."""
+    its own parameter vector φ_i (optimiser scale) and its own T1 input; ``fwd_fn(Phi)`` → f: the
+    same solves without derivatives (the LM trial points)."""
 
     def __init__(self, cfg: MixedConfig):
         import jax
@@ -204,9 +212,11 @@ class SubjectProblem:
             return jax.jacfwd(lambda x: (predict(x, pulses), predict(x, pulses)), has_aux=True)(z)
 
         batched = lenient(jax.jit(jax.vmap(one)))
+        forward = lenient(jax.jit(jax.vmap(predict)))
         pulses = tuple(fe.pulses for fe in fes)
         self.pulses = pulses
         self.jac_fn = lambda Phi: batched(Phi, pulses)
+        self.fwd_fn = lambda Phi: forward(Phi, pulses)
         self.prior = self.pmap.prior_residuals
         self.n_subjects = len(self.subjects)
 

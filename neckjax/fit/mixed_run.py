@@ -56,14 +56,25 @@ def supported(fit, vp, labels, *, omega_min, rse_max) -> list[dict]:
     return out
 
 
-def _fit(sp, cfg, ridx, beta0, log):
+def _fit(sp, cfg, ridx, beta0, log, *, b0=None, theta0=None):
     from neckjax.fit.mixed import fit_mixed
 
     m = cfg.mixed
     return fit_mixed(sp.jac_fn, sp.data, ridx, beta0, prior=sp.prior,
                      full=m["covariance"] == "full", ar1=m["residual"] == "ar1",
                      omega0=m["omega0"], max_outer=m["max_outer"], pnls_steps=m["pnls_steps"],
-                     log=log)
+                     ofv_tol=m["ofv_tol"], tol=m["theta_tol"], pnls_rtol=m["pnls_rtol"],
+                     fwd_fn=sp.fwd_fn, b0=b0, theta0=theta0, log=log)
+
+
+def _warm_start(fit, vp, keep):
+    """EBEs and variance parameters of ``fit`` restricted to the kept random effects (indices
+    ``keep`` into its q): the refit after a drop starts where the last fit ended."""
+    if vp.full:
+        return fit.b[:, keep], None  # the correlation factor does not restrict entry-wise
+    q = vp.q
+    theta = np.concatenate([fit.theta[keep], fit.theta[q:]])
+    return fit.b[:, keep], theta
 
 
 def run_mixed(cfg, out_dir, *, log=print) -> dict:
@@ -82,6 +93,7 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         f"{sp.n_subjects} subjects x {sp.data.y.shape[1]} points")
     beta0 = np.asarray(sp.pmap.z0(), float)
     fit = _fit(sp, cfg, [labels.index(r) for r in random], beta0, log)
+    stages = [fit]  # the first fit and each refit after a drop
     dropped = []
     while True:
         vp = VarParams(len(random), len(sp.data.channels), cfg.mixed["covariance"] == "full",
@@ -94,8 +106,12 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         for f in bad:
             log(f"mixed: random effect {f['name']} not supported ({f['reason']}): refit without it")
             dropped.append(f)
-        random = [r for r in random if r not in {f["name"] for f in bad}]
-        fit = _fit(sp, cfg, [labels.index(r) for r in random], fit.beta, log)
+        keep = [j for j, r in enumerate(random) if r not in {f["name"] for f in bad}]
+        b0, theta0 = _warm_start(fit, vp, keep)
+        random = [random[j] for j in keep]
+        fit = _fit(sp, cfg, [labels.index(r) for r in random], fit.beta, log, b0=b0,
+                   theta0=theta0)
+        stages.append(fit)
     t_fit = time.perf_counter() - t0
     ridx = [labels.index(r) for r in random]
     pop = _population(sp, cfg, fit, vp, ridx, random, flags, dropped, shrinkage(fit, vp))
@@ -120,14 +136,17 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
          [[s, r["name"], r["eta"], r["value"]] for s, rows in pop["ebes"].items() for r in rows])
     _csv(out, "coverage.csv", ["subject", "channel", "model_own_input_own_ebes", "measured_curve"],
          [[r["subject"], r["channel"], r["model"], r["measured"]] for r in cov_rows])
-    _csv(out, "history.csv", ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians"],
-         [[h[k] for k in ("outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians")]
-          for h in fit.history])
+    hist_cols = ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians", "forward_solves"]
+    _csv(out, "history.csv", ["stage"] + hist_cols,
+         [[k] + [h[c] for c in hist_cols] for k, st in enumerate(stages) for h in st.history])
+    n_jac = sum(st.jacobians for st in stages)
+    n_fwd = sum(st.forward_solves for st in stages)
     summary = {"fit": cfg.name, "config": cfg.source, "config_hash": cfg.hash, "kind": "mixed",
                "method": "FOCE (Lindstrom-Bates: PNLS + LME), Laplace OFV",
-               "ofv": fit.ofv, "converged": fit.converged, "iterations": len(fit.history),
-               "counts": {"jacobians": fit.jacobians, "subjects": sp.n_subjects,
-                          "ode_solves": fit.jacobians * sp.n_subjects},
+               "ofv": fit.ofv, "converged": fit.converged,
+               "iterations": sum(len(st.history) for st in stages),
+               "counts": {"jacobians": n_jac, "forward_solves": n_fwd, "stages": len(stages),
+                          "subjects": sp.n_subjects, "ode_solves": (n_jac + n_fwd) * sp.n_subjects},
                "wall_s": {"fit": t_fit, "checks": t_checks, "total": time.perf_counter() - t0},
                "at_bound": [p["name"] for p in pop["fixed_effects"] if p["at_bound"]],
                "undetermined": [p["name"] for p in pop["fixed_effects"] if not p["determined"]],
