@@ -201,13 +201,15 @@ def _mixed_text(**repl):
 @pytest.mark.parametrize("old,new,key", [
     ('covariance = "diagonal"', 'covariance = "dense"', "mixed.covariance"),
     ('residual = "iid"', 'residual = "ma2"', "mixed.residual"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["length[all]", "c_vest"]',
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["length[all]", "c_vest"]',
      "mixed.random"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["A_flex[all]"]',
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["A_flex[all]"]',
      "mixed.random"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["nope"]', "mixed.random"),
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["nope"]', "mixed.random"),
     ('omega0 = 0.1', 'omega0 = -1.0', "mixed.omega0"),
-    ('max_outer = 4', 'max_outer = 0', "mixed.max_outer"),
+    ('max_outer = 6', 'max_outer = 0', "mixed.max_outer"),
+    ('ofv_tol = 5.0', 'ofv_tol = 0', "mixed.ofv_tol"),
+    ('pnls_rtol = 1e-4', 'pnls_rtol = "small"', "mixed.pnls_rtol"),
     ('seed = 0', 'seed = 0\nbogus = 1', "mixed.bogus"),
     ('inputs = "subjects"', 'inputs = "mean"', "experiments[0].inputs"),
 ])
@@ -233,7 +235,7 @@ def test_shipped_mixed_file_loads():
 
     cfg = load_mixed("nbdl15g_frontal_mixed")
     assert is_mixed("nbdl15g_frontal_mixed") and not is_mixed("nbdl15g_frontal_active")
-    assert cfg.mixed["random"] == ["length[all]", "theta0[head]", "k_vest"]
+    assert cfg.mixed["random"] == ["length[all]", "theta0[head]"]
     assert len(cfg.mixed["random"]) <= 3
 
 

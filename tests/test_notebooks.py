@@ -1,5 +1,6 @@
 """Every notebook in notebooks/ (jupytext py:percent) executes (SMOKE=1) and, for 00-02, what it
-computes is checked against an independent value (a check cell appended to the notebook)."""
+computes is checked against an independent value (a check cell appended to the notebook); 07
+checks its study against the population file it sampled from."""
 
 import pathlib
 
@@ -28,6 +29,18 @@ assert all(0.0 <= s.total <= 1.0 for *_, s in rows)
 assert hist.loss.iloc[-1] < hist.loss.iloc[0], hist
 rho = unc["lag1_autocorrelation"]
 assert abs(unc["variance_inflation"] - (1 + rho) / (1 - rho)) < 1e-6 * unc["variance_inflation"]
+""",
+    # the study cycles through the population file's posterior draws; its P(NIC > 15) is the
+    # members' exceedance fraction and lies inside its interval; the coverage table holds both
+    # per-volunteer metrics, fractions in [0, 1], for every volunteer and channel
+    "07_identified_population": """
+K = len(population["draws"])
+assert K == 8 and set(df["draw"]) <= set(range(K)), (K, sorted(set(df["draw"])))
+ok = df[df["status"] != "failed"]
+p = float((ok["NIC"] > 15.0).mean())
+lo, hi = risk["P(NIC>15)_90pct"]
+assert risk["P(NIC>15)"] == p and lo <= p <= hi, (p, lo, hi)
+assert len(cov) == 7 * 4 and cov[["fit_within_sd", "measured_in_corridor"]].stack().between(0, 1).all()
 """,
 }
 

@@ -267,7 +267,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
               full: bool = False, ar1: bool = True, omega0: float = 0.1, theta0=None,
               fixed_theta=(), max_outer: int = 8, pnls_steps: int = 3, tol: float = 1e-2,
               ofv_tol: float = 0.05, fwd_fn: Callable | None = None, b0=None,
-              pnls_rtol: float = 1e-6, log=None) -> MixedFit:
+              pnls_rtol: float = 1e-6, log=None, verbose: bool = False) -> MixedFit:
     """FOCE fit (module docstring).
 
     ``jac_fn(Phi)`` → ``(J, f)``: for Phi (n, p) the Jacobians (n, m, p) and predictions (n, m),
@@ -278,7 +278,8 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
     held at ``theta0`` (e.g. ω → 0 to reproduce a pooled fit). ``b0``: start EBEs (n, q), e.g. of a
     previous fit (default 0). A PNLS stage ends after ``pnls_steps`` accepted LM steps or when a
     step lowers its cost by less than the fraction ``pnls_rtol``. Converged when an outer
-    iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol``."""
+    iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol``. The LM damping
+    λ follows Nielsen's gain-ratio rule; ``verbose`` logs every trial point."""
     from scipy.optimize import minimize
 
     ridx = np.asarray(ridx, int)
@@ -327,7 +328,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         d = P @ beta - np.asarray(prior_f(jnp.asarray(beta)))
         return jnp.asarray(J), jnp.asarray(w), jnp.asarray(P), jnp.asarray(d)
 
-    history, lam, converged = [], 1e-2, False
+    history, lam, nu, converged = [], 1e-2, 2.0, False
     ofv_old = None
     for outer in range(max_outer):
         # 1. PNLS (Levenberg-Marquardt over [β, b])
@@ -336,27 +337,40 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         for _ in range(pnls_steps):
             H, g = Jr.T @ Jr, Jr.T @ r
             accepted = False
-            for _try in range(4):
+            for _try in range(6):
                 step = _solve_lm(H, g, lam)
+                pred = -float(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model's decrease
                 beta_t, b_t = beta + step[:p], b + step[p:].reshape(n, q)
                 if fwd_fn is not None:  # trial: a forward solve; the residuals need no Jacobian
                     f_t = forward(beta_t, b_t)
-                    ok = np.all(np.isfinite(f_t)) and float(
-                        np.sum(np.asarray(stacked(theta, f_t, J, beta_t, b_t)[0]) ** 2)) < cost
-                    if ok:
-                        J_t, f_t = evaluate(beta_t, b_t)
+                    J_t = J
                 else:
                     J_t, f_t = evaluate(beta_t, b_t)
-                    ok = True
-                if ok and np.all(np.isfinite(f_t)) and np.all(np.isfinite(J_t)):
+                cost_t = math.inf
+                if np.all(np.isfinite(f_t)) and np.all(np.isfinite(J_t)):
+                    r_t = np.asarray(stacked(theta, f_t, J_t, beta_t, b_t)[0])
+                    cost_t = float(r_t @ r_t)
+                gain = (cost - cost_t) / pred if pred > 0 else -1.0
+                if log and verbose:
+                    log(f"mixed:   LM trial: cost {cost:.6g} -> {cost_t:.6g} (model {cost - pred:.6g},"
+                        f" gain ratio {gain:.3g}), lambda {lam:.3g}")
+                if cost_t < cost:
+                    if fwd_fn is not None:  # accepted: now the Jacobian there
+                        J_t, _ = evaluate(beta_t, b_t)
+                        if not np.all(np.isfinite(J_t)):
+                            lam *= nu
+                            nu *= 2.0
+                            continue
                     r_t, Jr_t = (np.asarray(a) for a in stacked(theta, f_t, J_t, beta_t, b_t))
-                    if float(r_t @ r_t) < cost:
-                        rel = (cost - float(r_t @ r_t)) / max(cost, 1e-300)
-                        beta, b, f, J, r, Jr, cost = beta_t, b_t, f_t, J_t, r_t, Jr_t, float(r_t @ r_t)
-                        lam = max(lam / 3.0, 1e-7)
-                        accepted = True
-                        break
-                lam *= 4.0
+                    rel = (cost - cost_t) / max(cost, 1e-300)
+                    beta, b, f, J, r, Jr, cost = beta_t, b_t, f_t, J_t, r_t, Jr_t, cost_t
+                    # Nielsen (1999): shrink λ by up to 3 when the model predicts the decrease well
+                    lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(gain, 1.0) - 1.0) ** 3), 1e-9)
+                    nu = 2.0
+                    accepted = True
+                    break
+                lam *= nu
+                nu *= 2.0
             if not accepted or rel < pnls_rtol:
                 break
         # 2. LME step on the linearisation at the PNLS optimum

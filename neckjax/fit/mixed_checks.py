@@ -1,10 +1,17 @@
 """Checks of an identified population (:mod:`neckjax.fit.mixed_run`).
 
-* :func:`coverage`: each subject simulated on their **own** T1 input with their **own** EBEs; the
-  fraction of the 0-200 ms samples (the fit's observation grid) inside the experiment's ±1 SD
-  corridor per channel (:meth:`~neckjax.experiments.corridor.Corridor.fraction_inside`, as
-  :func:`neckjax.fit.validation.nbdl_subject_check` on its 2 ms grid), beside the same fraction of
-  the subject's measured curve (the volunteers themselves reach 68-71 %);
+* :func:`coverage`: each subject simulated on their **own** T1 input with their **own** EBEs, on
+  the 0-200 ms samples of the fit's observation grid, per channel, with SD(t) the half-width of
+  the experiment's ±1 SD corridor:
+
+  - ``fit_within_sd`` (the individual fit, issue 24's target): the fraction of the subject's
+    measured samples within ±SD(t) of the model's prediction, |f_i(t) − y_i(t)| ≤ SD(t);
+  - ``model_in_corridor``: the fraction of the model's samples inside the corridor
+    (:meth:`~neckjax.experiments.corridor.Corridor.fraction_inside`, as
+    :func:`neckjax.fit.validation.nbdl_subject_check` on its 2 ms grid);
+  - ``measured_in_corridor``: the fraction of the measured curve inside the corridor. This is the
+    baseline of both: the corridor mean taken as every subject's prediction has
+    ``fit_within_sd`` = ``model_in_corridor`` = this (the volunteers reach 68-71 %);
 * :func:`iso_mean`: ISO/TS 18571 of the population-mean parameters (b = 0) on the mean input;
 * :func:`predictive_check`: n virtual subjects b ~ N(0, Ω) on the mean input; the point-wise
   5-95 % band of their responses, without (structural) and with the residual error N(0, σ_c²)
@@ -30,9 +37,9 @@ def _subject_phis(fit, ridx):
 
 
 def coverage(sp, fit, ridx, *, window=(0.0, 0.2)) -> list[dict]:
-    """Rows ``{subject, channel, model, measured}``: fractions inside ±1 SD (module docstring) on
-    the observation grid (``[loss] dt``) inside ``window``, from the fit's own predictions at the
-    EBEs on each subject's own input (no further solve)."""
+    """Rows ``{subject, channel, fit_within_sd, model_in_corridor, measured_in_corridor}``
+    (module docstring) on the observation grid (``[loss] dt``) inside ``window``, from the fit's
+    own predictions at the EBEs on each subject's own input (no further solve)."""
     rows = []
     for i, sid in enumerate(sp.subjects):
         for c, tg in enumerate(sp.targets):
@@ -41,10 +48,15 @@ def coverage(sp, fit, ridx, *, window=(0.0, 0.2)) -> list[dict]:
                        if fe.experiment.name == tg.experiment)
             cor = exp.channel(tg.channel).corridor
             k = (tg.t >= window[0]) & (tg.t <= window[1])
-            f = fit.f[i, sel]
-            model = cor.fraction_inside(tg.t[k], f[k]) if np.all(np.isfinite(f)) else math.nan
-            rows.append({"subject": sid, "channel": sp.data.channels[c], "model": model,
-                         "measured": cor.fraction_inside(tg.t[k], sp.data.y[i, sel][k])})
+            f, y = fit.f[i, sel][k], sp.data.y[i, sel][k]
+            ok = bool(np.all(np.isfinite(f)))
+            lo, hi = cor.at(tg.t[k])
+            inside = np.isfinite(lo)
+            sd = 0.5 * (hi - lo)
+            within = float(np.mean(np.abs(f - y)[inside] <= sd[inside])) if ok else math.nan
+            rows.append({"subject": sid, "channel": sp.data.channels[c], "fit_within_sd": within,
+                         "model_in_corridor": cor.fraction_inside(tg.t[k], f) if ok else math.nan,
+                         "measured_in_corridor": cor.fraction_inside(tg.t[k], y)})
     return rows
 
 
@@ -63,6 +75,7 @@ def predictive_check(sp, fit, vp, ridx, *, n=1000, seed=0, chunk=100, out=None, 
     from neckjax.fit.mixed import omega_cholesky
 
     prob = sp.problem
+    chunk = min(chunk, n)  # a small check is not padded to a full chunk
     rng = np.random.default_rng(seed)
     L = np.asarray(omega_cholesky(vp, jnp.asarray(fit.theta)))
     b = rng.standard_normal((n, len(ridx))) @ L.T

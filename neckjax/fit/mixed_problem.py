@@ -69,8 +69,10 @@ def _err(src, key, msg):
     return ValueError(f"{src}: {key}: {msg}")
 
 
-def load_mixed(path_or_name, *, run: dict | None = None) -> MixedConfig:
-    """Read and validate a mixed fit file (errors name the file and the key)."""
+def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConfig:
+    """Read and validate a mixed fit file (errors name the file and the key). ``edit(raw)``, if
+    given, changes the file's parsed tables in place before validation (e.g. a reduced fit in a
+    notebook: fewer parameters, one iteration); the hash then follows the edited content."""
     from neckjax.core.resources import read_toml
     from neckjax.fit.config import RUN_FIELDS, resolve, validate
 
@@ -78,6 +80,9 @@ def load_mixed(path_or_name, *, run: dict | None = None) -> MixedConfig:
     raw = read_toml(path, "fit config")
     src = str(path)
     raw = copy.deepcopy(raw)
+    if edit is not None:
+        edit(raw)
+        src = f"{src} (edited)"
     if not (isinstance(raw.get("fit"), dict) and raw["fit"].get("kind") == "mixed"):
         raise _err(src, "fit.kind", "a mixed-effects fit needs kind = 'mixed'")
     mixed = raw.pop("mixed", None)

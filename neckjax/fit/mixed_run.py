@@ -64,7 +64,7 @@ def _fit(sp, cfg, ridx, beta0, log, *, b0=None, theta0=None):
                      full=m["covariance"] == "full", ar1=m["residual"] == "ar1",
                      omega0=m["omega0"], max_outer=m["max_outer"], pnls_steps=m["pnls_steps"],
                      ofv_tol=m["ofv_tol"], tol=m["theta_tol"], pnls_rtol=m["pnls_rtol"],
-                     fwd_fn=sp.fwd_fn, b0=b0, theta0=theta0, log=log)
+                     fwd_fn=sp.fwd_fn, b0=b0, theta0=theta0, log=log, verbose=True)
 
 
 def _warm_start(fit, vp, keep):
@@ -134,8 +134,8 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         command="fit", source=str(cfg.source), plane=mean.plane, config=cfg.fit.run))
     _csv(out, "ebes.csv", ["subject", "random_effect", "eta", "value"],
          [[s, r["name"], r["eta"], r["value"]] for s, rows in pop["ebes"].items() for r in rows])
-    _csv(out, "coverage.csv", ["subject", "channel", "model_own_input_own_ebes", "measured_curve"],
-         [[r["subject"], r["channel"], r["model"], r["measured"]] for r in cov_rows])
+    cov_cols = ["subject", "channel", "fit_within_sd", "model_in_corridor", "measured_in_corridor"]
+    _csv(out, "coverage.csv", cov_cols, [[r[c] for c in cov_cols] for r in cov_rows])
     hist_cols = ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians", "forward_solves"]
     _csv(out, "history.csv", ["stage"] + hist_cols,
          [[k] + [h[c] for c in hist_cols] for k, st in enumerate(stages) for h in st.history])
@@ -287,11 +287,17 @@ def _draws(pmap, fit, vp, random, ridx, n, seed, inflation=1.0) -> list[dict]:
 
 
 def _coverage_summary(rows) -> dict:
-    chans = list(dict.fromkeys(r["channel"] for r in rows))
-    return {c: {"model_mean": float(np.nanmean([r["model"] for r in rows if r["channel"] == c])),
-                "model_min": float(np.nanmin([r["model"] for r in rows if r["channel"] == c])),
-                "measured_mean": float(np.mean([r["measured"] for r in rows
-                                                if r["channel"] == c]))} for c in chans}
+    """Per channel: mean and minimum over the subjects of each coverage fraction
+    (:func:`neckjax.fit.mixed_checks.coverage`); NaN where a subject's solve failed."""
+    out = {}
+    for c in dict.fromkeys(r["channel"] for r in rows):
+        d = {}
+        for key in ("fit_within_sd", "model_in_corridor", "measured_in_corridor"):
+            v = np.array([r[key] for r in rows if r["channel"] == c], float)
+            d[f"{key}_mean"] = float(np.mean(v))
+            d[f"{key}_min"] = float(np.min(v))
+        out[c] = d
+    return out
 
 
 def _report(pop, s) -> str:
@@ -324,12 +330,21 @@ def _report(pop, s) -> str:
                      f"{pop['residual_lag1_autocorrelation']:.3f} inflates the SEs of the fixed "
                      f"effects and residual SDs by {math.sqrt(pop['se_inflation']):.2f} (se_iid "
                      "in population.json without).")
-    lines += ["", "## Checks", "", "| channel | per-volunteer coverage, model (mean, min) | "
-              "measured curves | ISO/TS 18571 population mean |", "|---|---:|---:|---:|"]
+    lines += ["", "## Checks", "", "Each volunteer on their own input with their own EBEs, "
+              "mean and minimum over the volunteers. *Individual fit*: fraction of the measured "
+              "samples within +-1 corridor SD of the model (|y_model - y_measured| <= SD(t)). "
+              "*Model in corridor*: fraction of the model's samples inside the +-1 SD corridor. "
+              "Baseline of both: the measured curves inside the corridor (the corridor mean as "
+              "every volunteer's prediction).", "",
+              "| channel | individual fit (mean, min) | model in corridor (mean, min) | "
+              "baseline: measured in corridor (mean, min) | ISO/TS 18571 population mean |",
+              "|---|---:|---:|---:|---:|"]
     for c, v in pop["coverage"].items():
         iso = pop["iso18571_population_mean"].get(c, math.nan)
-        lines.append(f"| {c} | {v['model_mean']:.2f}, {v['model_min']:.2f} | "
-                     f"{v['measured_mean']:.2f} | {iso:.3f} |")
+        lines.append(" | ".join([f"| {c}"] + [
+            f"{v[k + '_mean']:.2f}, {v[k + '_min']:.2f}"
+            for k in ("fit_within_sd", "model_in_corridor", "measured_in_corridor")])
+            + f" | {iso:.3f} |")
     vpc = pop["predictive_check"]
     lines += ["", f"Predictive check: {vpc['n']} virtual subjects on the mean input; fraction of "
               "the volunteers' samples inside the 5-95 % band: "
