@@ -135,6 +135,25 @@ def test_forward_solve_trials_give_the_same_fit_with_fewer_jacobians(fitted):
     assert fit.jacobians <= ref.jacobians
 
 
+def test_failed_jacobian_at_an_accepted_point_reuses_the_last_one(fitted):
+    """A Jacobian that fails (non-finite) where the forward solve succeeded: the step is kept with
+    the last Jacobian as the next step's model, and every LME step and the OFV use a point with
+    its own Jacobian; the fit converges to the same estimates."""
+    data, u, _, ref = fitted
+    jac, calls = toy.jac_fn(u), {"n": 0}
+
+    def flaky(Phi):
+        calls["n"] += 1
+        J, f = jac(Phi)
+        return (J * np.nan if calls["n"] % 3 == 0 else J), f
+
+    fit = fit_mixed(flaky, data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=15, ar1=False,
+                    fwd_fn=toy.fwd_fn(u))
+    assert fit.converged and np.all(np.isfinite(fit.J))
+    np.testing.assert_allclose(fit.beta, ref.beta, atol=1e-3)
+    np.testing.assert_allclose(fit.theta, ref.theta, atol=1e-2)
+
+
 def test_warm_started_refit_needs_few_iterations(fitted):
     """A fit started from a converged fit's β, EBEs and θ converges again at once (two outer
     iterations: the OFV test needs a previous value) at the same estimates."""

@@ -305,7 +305,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         return np.asarray(fwd_fn(jnp.asarray(beta[None, :] + b @ E.T)))
 
     J, f = evaluate(beta, b)
-    if not np.all(np.isfinite(f)):
+    if not (np.all(np.isfinite(f)) and np.all(np.isfinite(J))):
         raise RuntimeError("mixed fit: the model fails at the start values")
     if theta0 is None:
         sd = [np.std((data.y - f)[:, data.channel == c]) for c in range(len(data.channels))]
@@ -334,6 +334,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         # 1. PNLS (Levenberg-Marquardt over [β, b])
         r, Jr = (np.asarray(a) for a in stacked(theta, f, J, beta, b))
         cost = float(r @ r)
+        valid = (beta, b, f, J)  # the last accepted point with its own (finite) Jacobian
         for _ in range(pnls_steps):
             H, g = Jr.T @ Jr, Jr.T @ r
             accepted = False
@@ -355,12 +356,20 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                     log(f"mixed:   LM trial: cost {cost:.6g} -> {cost_t:.6g} (model {cost - pred:.6g},"
                         f" gain ratio {gain:.3g}), lambda {lam:.3g}")
                 if cost_t < cost:
+                    fresh = True
                     if fwd_fn is not None:  # accepted: now the Jacobian there
-                        J_t, _ = evaluate(beta_t, b_t)
-                        if not np.all(np.isfinite(J_t)):
-                            lam *= nu
-                            nu *= 2.0
-                            continue
+                        J_new, fj = evaluate(beta_t, b_t)
+                        fresh = bool(np.all(np.isfinite(J_new)))
+                        if fresh:
+                            J_t = J_new
+                        elif log:  # keep the last Jacobian for the next step's model
+                            bad = ~np.isfinite(J_new)
+                            log(f"mixed:   Jacobian not finite at the accepted point ({int(bad.sum())}"
+                                f" entries; subjects {np.flatnonzero(bad.any(axis=(1, 2))).tolist()},"
+                                f" parameters {np.flatnonzero(bad.any(axis=(0, 1))).tolist()}, its f"
+                                f" finite: {bool(np.all(np.isfinite(fj)))}): the last one is reused")
+                    if fresh:
+                        valid = (beta_t, b_t, f_t, J_t)
                     r_t, Jr_t = (np.asarray(a) for a in stacked(theta, f_t, J_t, beta_t, b_t))
                     rel = (cost - cost_t) / max(cost, 1e-300)
                     beta, b, f, J, r, Jr, cost = beta_t, b_t, f_t, J_t, r_t, Jr_t, cost_t
@@ -373,6 +382,12 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                 nu *= 2.0
             if not accepted or rel < pnls_rtol:
                 break
+        if valid[0] is not beta:  # ended on a point without its own Jacobian: back to the last one
+            beta, b, f, J = valid
+            r, Jr = (np.asarray(a) for a in stacked(theta, f, J, beta, b))
+            cost = float(r @ r)
+            if log:
+                log(f"mixed:   PNLS ends at the last point with a Jacobian (cost {cost:.6g})")
         # 2. LME step on the linearisation at the PNLS optimum
         args = linearised(beta, b, f, J)
 
