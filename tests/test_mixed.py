@@ -185,6 +185,24 @@ def test_batched_ebes_equal_per_subject_solves(fitted):
         np.testing.assert_allclose(fit.b[i], ref.x, atol=2e-4)
 
 
+@pytest.mark.parametrize("z", [-800.0, -40.0, 0.0, 40.0, 800.0])
+def test_bounded_parameter_far_past_its_bound_has_a_finite_derivative(z):
+    """An estimate run onto a bound (z → ±∞ on the optimiser scale, as the NBDL fit's delay and
+    muscle share do) keeps a finite derivative (0 there): 1/(1 + exp(−z)) gave NaN below z = −709,
+    and forward mode then made every column of the batched Jacobian NaN."""
+    from neckjax.fit.parameters import FreeParameter
+
+    for spec in ({"name": "t_delay", "scale": False, "unit": "s", "bounds": [0.01, 0.06]},
+                 {"name": "w_musc", "joints": ["C7-T1"], "bounds": [0.2, 3.0]},
+                 {"name": "theta0", "joints": ["head"], "scale": False, "unit": "rad",
+                  "transform": "interval", "bounds": [-1.0, 0.0]}):
+        g = FreeParameter.from_dict(spec, "test")
+        v = float(np.ravel(g.to_value(jnp.asarray(z)))[0])
+        d = float(np.ravel(jax.jacfwd(g.to_value)(jnp.asarray(z)))[0])
+        lo, hi = spec["bounds"]
+        assert lo <= v <= hi and math.isfinite(d) and d >= 0.0, (spec, v, d)
+
+
 def test_ar1_whitening_inverts_the_correlation():
     """A Σ_R Aᵀ = I for the AR(1) residual model (per channel, restarting at each curve)."""
     _, channel, first = toy.layout(5)

@@ -53,7 +53,10 @@ BOUND_FRACTION = 0.01  #: a fitted value this close to a bound (fraction of the 
 
 
 def _sigmoid(z):
-    return 1.0 / (1.0 + jnp.exp(-z))
+    # jax.nn.sigmoid, not 1/(1 + exp(-z)): for z < -709 exp(-z) overflows and the derivative of
+    # the latter is inf/inf = NaN, which forward mode spreads to every column (NaN * 0) of a fit's
+    # Jacobian once an estimate runs onto a lower bound
+    return jax.nn.sigmoid(z)
 
 
 def _logit(p):
