@@ -307,7 +307,12 @@ def test_nbdl_subject_problem_vmap_equals_loop():
     Phi[:, sp.ridx] += rng.normal(0.0, 0.05, (sp.n_subjects, len(sp.ridx)))
     J, f = sp.jac_fn(jnp.asarray(Phi))
     assert np.asarray(J).shape == (7, sp.data.y.shape[1], sp.pmap.size)
-    np.testing.assert_allclose(np.asarray(f), sp.predict_loop(Phi), rtol=1e-7, atol=1e-10)
+    # equal within the adaptive solver's tolerance (rtol 1e-5 of values up to ~1 m or rad): a
+    # rounding difference between the batched and the single solve can flip a step acceptance
+    # (measured: 1.3e-5 at most); the volunteers' responses differ by centimetres
+    loop = sp.predict_loop(Phi)
+    np.testing.assert_allclose(np.asarray(sp.fwd_fn(jnp.asarray(Phi))), loop, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(np.asarray(f), loop, rtol=0, atol=5e-5)  # the Jacobian's solve
     ch = ex.load("nbdl15g").channel("head_x")
     t, y = ch.subjects[list(ch.subject_ids).index(sp.subjects[2])]
     tg = sp.targets[0]
