@@ -122,6 +122,48 @@ def test_variances_to_zero_reproduce_pooled_fit():
     assert np.max(np.abs(fit.b)) < 1e-5  # EBEs pinned at 0 (well below ω = 1e-5)
 
 
+def test_forward_solve_trials_give_the_same_fit_with_fewer_jacobians(fitted):
+    """With ``fwd_fn`` an LM trial point costs a forward solve only: the fit is the same (the same
+    accepted steps), and the Jacobians are exactly the start plus one per accepted step."""
+    data, u, _, ref = fitted
+    fit = fit_mixed(toy.jac_fn(u), data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=15, ar1=False,
+                    fwd_fn=toy.fwd_fn(u))
+    np.testing.assert_allclose(fit.beta, ref.beta, rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(fit.theta, ref.theta, rtol=1e-6, atol=1e-8)
+    assert fit.ofv == pytest.approx(ref.ofv, rel=1e-10)
+    assert fit.forward_solves >= fit.jacobians - 1 > 0
+    assert fit.jacobians <= ref.jacobians
+
+
+def test_failed_jacobian_at_an_accepted_point_reuses_the_last_one(fitted):
+    """A Jacobian that fails (non-finite) where the forward solve succeeded: the step is kept with
+    the last Jacobian as the next step's model, and every LME step and the OFV use a point with
+    its own Jacobian; the fit converges to the same estimates."""
+    data, u, _, ref = fitted
+    jac, calls = toy.jac_fn(u), {"n": 0}
+
+    def flaky(Phi):
+        calls["n"] += 1
+        J, f = jac(Phi)
+        return (J * np.nan if calls["n"] % 3 == 0 else J), f
+
+    fit = fit_mixed(flaky, data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=15, ar1=False,
+                    fwd_fn=toy.fwd_fn(u))
+    assert fit.converged and np.all(np.isfinite(fit.J))
+    np.testing.assert_allclose(fit.beta, ref.beta, atol=1e-3)
+    np.testing.assert_allclose(fit.theta, ref.theta, atol=1e-2)
+
+
+def test_warm_started_refit_needs_few_iterations(fitted):
+    """A fit started from a converged fit's β, EBEs and θ converges again at once (two outer
+    iterations: the OFV test needs a previous value) at the same estimates."""
+    data, u, _, ref = fitted
+    fit = fit_mixed(toy.jac_fn(u), data, toy.RIDX, ref.beta, max_outer=15, ar1=False,
+                    b0=ref.b, theta0=ref.theta, fwd_fn=toy.fwd_fn(u))
+    assert fit.converged and len(fit.history) <= 2
+    np.testing.assert_allclose(fit.beta, ref.beta, atol=1e-4)
+
+
 def test_batched_ebes_equal_per_subject_solves(fitted):
     """The joint (vmapped) PNLS solve gives each subject the EBE of a separate MAP solve of that
     subject alone at the fitted β, Ω and σ (vmap = loop for the inner optima)."""
@@ -141,6 +183,24 @@ def test_batched_ebes_equal_per_subject_solves(fitted):
 
         ref = least_squares(res, np.zeros(2), xtol=1e-12, ftol=1e-12, gtol=1e-12)
         np.testing.assert_allclose(fit.b[i], ref.x, atol=2e-4)
+
+
+@pytest.mark.parametrize("z", [-800.0, -40.0, 0.0, 40.0, 800.0])
+def test_bounded_parameter_far_past_its_bound_has_a_finite_derivative(z):
+    """An estimate run onto a bound (z → ±∞ on the optimiser scale, as the NBDL fit's delay and
+    muscle share do) keeps a finite derivative (0 there): 1/(1 + exp(−z)) gave NaN below z = −709,
+    and forward mode then made every column of the batched Jacobian NaN."""
+    from neckjax.fit.parameters import FreeParameter
+
+    for spec in ({"name": "t_delay", "scale": False, "unit": "s", "bounds": [0.01, 0.06]},
+                 {"name": "w_musc", "joints": ["C7-T1"], "bounds": [0.2, 3.0]},
+                 {"name": "theta0", "joints": ["head"], "scale": False, "unit": "rad",
+                  "transform": "interval", "bounds": [-1.0, 0.0]}):
+        g = FreeParameter.from_dict(spec, "test")
+        v = float(np.ravel(g.to_value(jnp.asarray(z)))[0])
+        d = float(np.ravel(jax.jacfwd(g.to_value)(jnp.asarray(z)))[0])
+        lo, hi = spec["bounds"]
+        assert lo <= v <= hi and math.isfinite(d) and d >= 0.0, (spec, v, d)
 
 
 def test_ar1_whitening_inverts_the_correlation():
@@ -178,13 +238,15 @@ def _mixed_text(**repl):
 @pytest.mark.parametrize("old,new,key", [
     ('covariance = "diagonal"', 'covariance = "dense"', "mixed.covariance"),
     ('residual = "iid"', 'residual = "ma2"', "mixed.residual"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["length[all]", "c_vest"]',
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["length[all]", "c_vest"]',
      "mixed.random"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["A_flex[all]"]',
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["A_flex[all]"]',
      "mixed.random"),
-    ('random = ["length[all]", "theta0[head]", "k_vest"]', 'random = ["nope"]', "mixed.random"),
+    ('random = ["length[all]", "theta0[head]"]', 'random = ["nope"]', "mixed.random"),
     ('omega0 = 0.1', 'omega0 = -1.0', "mixed.omega0"),
-    ('max_outer = 4', 'max_outer = 0', "mixed.max_outer"),
+    ('max_outer = 6', 'max_outer = 0', "mixed.max_outer"),
+    ('ofv_tol = 5.0', 'ofv_tol = 0', "mixed.ofv_tol"),
+    ('pnls_rtol = 1e-4', 'pnls_rtol = "small"', "mixed.pnls_rtol"),
     ('seed = 0', 'seed = 0\nbogus = 1', "mixed.bogus"),
     ('inputs = "subjects"', 'inputs = "mean"', "experiments[0].inputs"),
 ])
@@ -210,7 +272,7 @@ def test_shipped_mixed_file_loads():
 
     cfg = load_mixed("nbdl15g_frontal_mixed")
     assert is_mixed("nbdl15g_frontal_mixed") and not is_mixed("nbdl15g_frontal_active")
-    assert cfg.mixed["random"] == ["length[all]", "theta0[head]", "k_vest"]
+    assert cfg.mixed["random"] == ["length[all]", "theta0[head]"]
     assert len(cfg.mixed["random"]) <= 3
 
 
@@ -245,7 +307,12 @@ def test_nbdl_subject_problem_vmap_equals_loop():
     Phi[:, sp.ridx] += rng.normal(0.0, 0.05, (sp.n_subjects, len(sp.ridx)))
     J, f = sp.jac_fn(jnp.asarray(Phi))
     assert np.asarray(J).shape == (7, sp.data.y.shape[1], sp.pmap.size)
-    np.testing.assert_allclose(np.asarray(f), sp.predict_loop(Phi), rtol=1e-7, atol=1e-10)
+    # equal within the adaptive solver's tolerance (rtol 1e-5 of values up to ~1 m or rad): a
+    # rounding difference between the batched and the single solve can flip a step acceptance
+    # (measured: 1.3e-5 at most); the volunteers' responses differ by centimetres
+    loop = sp.predict_loop(Phi)
+    np.testing.assert_allclose(np.asarray(sp.fwd_fn(jnp.asarray(Phi))), loop, rtol=0, atol=5e-5)
+    np.testing.assert_allclose(np.asarray(f), loop, rtol=0, atol=5e-5)  # the Jacobian's solve
     ch = ex.load("nbdl15g").channel("head_x")
     t, y = ch.subjects[list(ch.subject_ids).index(sp.subjects[2])]
     tg = sp.targets[0]

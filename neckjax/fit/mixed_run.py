@@ -56,14 +56,25 @@ def supported(fit, vp, labels, *, omega_min, rse_max) -> list[dict]:
     return out
 
 
-def _fit(sp, cfg, ridx, beta0, log):
+def _fit(sp, cfg, ridx, beta0, log, *, b0=None, theta0=None):
     from neckjax.fit.mixed import fit_mixed
 
     m = cfg.mixed
     return fit_mixed(sp.jac_fn, sp.data, ridx, beta0, prior=sp.prior,
                      full=m["covariance"] == "full", ar1=m["residual"] == "ar1",
                      omega0=m["omega0"], max_outer=m["max_outer"], pnls_steps=m["pnls_steps"],
-                     log=log)
+                     ofv_tol=m["ofv_tol"], tol=m["theta_tol"], pnls_rtol=m["pnls_rtol"],
+                     fwd_fn=sp.fwd_fn, b0=b0, theta0=theta0, log=log, verbose=True)
+
+
+def _warm_start(fit, vp, keep):
+    """EBEs and variance parameters of ``fit`` restricted to the kept random effects (indices
+    ``keep`` into its q): the refit after a drop starts where the last fit ended."""
+    if vp.full:
+        return fit.b[:, keep], None  # the correlation factor does not restrict entry-wise
+    q = vp.q
+    theta = np.concatenate([fit.theta[keep], fit.theta[q:]])
+    return fit.b[:, keep], theta
 
 
 def run_mixed(cfg, out_dir, *, log=print) -> dict:
@@ -82,6 +93,7 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         f"{sp.n_subjects} subjects x {sp.data.y.shape[1]} points")
     beta0 = np.asarray(sp.pmap.z0(), float)
     fit = _fit(sp, cfg, [labels.index(r) for r in random], beta0, log)
+    stages = [fit]  # the first fit and each refit after a drop
     dropped = []
     while True:
         vp = VarParams(len(random), len(sp.data.channels), cfg.mixed["covariance"] == "full",
@@ -94,8 +106,12 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         for f in bad:
             log(f"mixed: random effect {f['name']} not supported ({f['reason']}): refit without it")
             dropped.append(f)
-        random = [r for r in random if r not in {f["name"] for f in bad}]
-        fit = _fit(sp, cfg, [labels.index(r) for r in random], fit.beta, log)
+        keep = [j for j, r in enumerate(random) if r not in {f["name"] for f in bad}]
+        b0, theta0 = _warm_start(fit, vp, keep)
+        random = [random[j] for j in keep]
+        fit = _fit(sp, cfg, [labels.index(r) for r in random], fit.beta, log, b0=b0,
+                   theta0=theta0)
+        stages.append(fit)
     t_fit = time.perf_counter() - t0
     ridx = [labels.index(r) for r in random]
     pop = _population(sp, cfg, fit, vp, ridx, random, flags, dropped, shrinkage(fit, vp))
@@ -118,16 +134,19 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
         command="fit", source=str(cfg.source), plane=mean.plane, config=cfg.fit.run))
     _csv(out, "ebes.csv", ["subject", "random_effect", "eta", "value"],
          [[s, r["name"], r["eta"], r["value"]] for s, rows in pop["ebes"].items() for r in rows])
-    _csv(out, "coverage.csv", ["subject", "channel", "model_own_input_own_ebes", "measured_curve"],
-         [[r["subject"], r["channel"], r["model"], r["measured"]] for r in cov_rows])
-    _csv(out, "history.csv", ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians"],
-         [[h[k] for k in ("outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians")]
-          for h in fit.history])
+    cov_cols = ["subject", "channel", "fit_within_sd", "model_in_corridor", "measured_in_corridor"]
+    _csv(out, "coverage.csv", cov_cols, [[r[c] for c in cov_cols] for r in cov_rows])
+    hist_cols = ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians", "forward_solves"]
+    _csv(out, "history.csv", ["stage"] + hist_cols,
+         [[k] + [h[c] for c in hist_cols] for k, st in enumerate(stages) for h in st.history])
+    n_jac = sum(st.jacobians for st in stages)
+    n_fwd = sum(st.forward_solves for st in stages)
     summary = {"fit": cfg.name, "config": cfg.source, "config_hash": cfg.hash, "kind": "mixed",
                "method": "FOCE (Lindstrom-Bates: PNLS + LME), Laplace OFV",
-               "ofv": fit.ofv, "converged": fit.converged, "iterations": len(fit.history),
-               "counts": {"jacobians": fit.jacobians, "subjects": sp.n_subjects,
-                          "ode_solves": fit.jacobians * sp.n_subjects},
+               "ofv": fit.ofv, "converged": fit.converged,
+               "iterations": sum(len(st.history) for st in stages),
+               "counts": {"jacobians": n_jac, "forward_solves": n_fwd, "stages": len(stages),
+                          "subjects": sp.n_subjects, "ode_solves": (n_jac + n_fwd) * sp.n_subjects},
                "wall_s": {"fit": t_fit, "checks": t_checks, "total": time.perf_counter() - t0},
                "at_bound": [p["name"] for p in pop["fixed_effects"] if p["at_bound"]],
                "undetermined": [p["name"] for p in pop["fixed_effects"] if not p["determined"]],
@@ -268,11 +287,17 @@ def _draws(pmap, fit, vp, random, ridx, n, seed, inflation=1.0) -> list[dict]:
 
 
 def _coverage_summary(rows) -> dict:
-    chans = list(dict.fromkeys(r["channel"] for r in rows))
-    return {c: {"model_mean": float(np.nanmean([r["model"] for r in rows if r["channel"] == c])),
-                "model_min": float(np.nanmin([r["model"] for r in rows if r["channel"] == c])),
-                "measured_mean": float(np.mean([r["measured"] for r in rows
-                                                if r["channel"] == c]))} for c in chans}
+    """Per channel: mean and minimum over the subjects of each coverage fraction
+    (:func:`neckjax.fit.mixed_checks.coverage`); NaN where a subject's solve failed."""
+    out = {}
+    for c in dict.fromkeys(r["channel"] for r in rows):
+        d = {}
+        for key in ("fit_within_sd", "model_in_corridor", "measured_in_corridor"):
+            v = np.array([r[key] for r in rows if r["channel"] == c], float)
+            d[f"{key}_mean"] = float(np.mean(v))
+            d[f"{key}_min"] = float(np.min(v))
+        out[c] = d
+    return out
 
 
 def _report(pop, s) -> str:
@@ -305,12 +330,21 @@ def _report(pop, s) -> str:
                      f"{pop['residual_lag1_autocorrelation']:.3f} inflates the SEs of the fixed "
                      f"effects and residual SDs by {math.sqrt(pop['se_inflation']):.2f} (se_iid "
                      "in population.json without).")
-    lines += ["", "## Checks", "", "| channel | per-volunteer coverage, model (mean, min) | "
-              "measured curves | ISO/TS 18571 population mean |", "|---|---:|---:|---:|"]
+    lines += ["", "## Checks", "", "Each volunteer on their own input with their own EBEs, "
+              "mean and minimum over the volunteers. *Individual fit*: fraction of the measured "
+              "samples within +-1 corridor SD of the model (|y_model - y_measured| <= SD(t)). "
+              "*Model in corridor*: fraction of the model's samples inside the +-1 SD corridor. "
+              "Baseline of both: the measured curves inside the corridor (the corridor mean as "
+              "every volunteer's prediction).", "",
+              "| channel | individual fit (mean, min) | model in corridor (mean, min) | "
+              "baseline: measured in corridor (mean, min) | ISO/TS 18571 population mean |",
+              "|---|---:|---:|---:|---:|"]
     for c, v in pop["coverage"].items():
         iso = pop["iso18571_population_mean"].get(c, math.nan)
-        lines.append(f"| {c} | {v['model_mean']:.2f}, {v['model_min']:.2f} | "
-                     f"{v['measured_mean']:.2f} | {iso:.3f} |")
+        lines.append(" | ".join([f"| {c}"] + [
+            f"{v[k + '_mean']:.2f}, {v[k + '_min']:.2f}"
+            for k in ("fit_within_sd", "model_in_corridor", "measured_in_corridor")])
+            + f" | {iso:.3f} |")
     vpc = pop["predictive_check"]
     lines += ["", f"Predictive check: {vpc['n']} virtual subjects on the mean input; fraction of "
               "the volunteers' samples inside the 5-95 % band: "
