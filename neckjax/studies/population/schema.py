@@ -6,7 +6,7 @@ documents every key). :func:`validate_config` merges a parsed TOML table over :d
 checks every key once; errors name the file and the key, and give the expected unit. The resolved
 configuration is frozen; :func:`config_hash` identifies it (with the nominal parameter values) in a
 run directory's ``config.json``. The run keys of ``[model]`` (model, law, limits, gravity,
-muscles) and ``[solver]`` (solver, rtol, atol, dt0, max_steps) are those of
+muscles) and ``[solver]`` (solver, rtol, atol, dt0, max_steps, peak_dt) are those of
 :class:`~neckjax.simulation.config.RunConfig`, checked by it (:attr:`PopulationConfig.run`).
 """
 
@@ -27,10 +27,10 @@ from neckjax.simulation.config import FORMAT_DEFAULTS, RunConfig, parse_table
 #: each lives in; their defaults are ``FORMAT_DEFAULTS["population"]`` (rtol 1e-5, atol 1e-7).
 _RUN = FORMAT_DEFAULTS["population"]
 MODEL_RUN_KEYS = ("model", "law", "limits", "gravity", "muscles")
-SOLVER_RUN_KEYS = ("solver", "rtol", "atol", "dt0", "max_steps")
+SOLVER_RUN_KEYS = ("solver", "rtol", "atol", "dt0", "max_steps", "peak_dt")
 #: run keys added after run directories were first written: left out of the resolved dictionary
 #: (and so of the hash) while at their default, so those directories keep their hash
-_LATER_KEYS = {"model": ("gravity", "muscles"), "solver": ("solver", "dt0")}
+_LATER_KEYS = {"model": ("gravity", "muscles"), "solver": ("solver", "dt0", "peak_dt")}
 
 #: Defaults and the complete set of known keys (anything else is an error). The sex tables are
 #: ``[occupant.male]`` / ``[occupant.female]`` in the TOML file and top-level ``male`` / ``female``
@@ -148,6 +148,7 @@ class SolverConfig:
     retry_rtol_factor: float  #: failed members are rerun at rtol, atol x this ...
     retry_max_steps: int  #: ... with this step budget
     dt0: float = _RUN.dt0  #: [s] first step
+    peak_dt: float = _RUN.peak_dt  #: [s] peak grid of the criteria (0: the save times)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,7 +169,7 @@ class PopulationConfig:
     def to_dict(self) -> dict[str, Any]:
         """The resolved dictionary (the layout of :data:`DEFAULTS`, written to ``config.json``).
         The run keys added later (``model.gravity``, ``model.muscles``, ``solver.solver``,
-        ``solver.dt0``) are left out while at their default, so run directories made before
+        ``solver.dt0``, ``solver.peak_dt``) are left out while at their default, so run directories made before
         they existed keep their configuration hash."""
         d = {sec: dataclasses.asdict(getattr(self, sec)) for sec in _TOP if sec != "population"}
         if self.population_from:  # left out when unused, so earlier run directories keep their hash
@@ -192,7 +193,7 @@ class PopulationConfig:
         m, so = self.model, self.solver
         return RunConfig(model=m.model, law=m.law, limits=m.limits, gravity=m.gravity,
                          muscles=m.muscles, solver=so.solver, rtol=so.rtol, atol=so.atol,
-                         dt0=so.dt0, max_steps=so.max_steps)
+                         dt0=so.dt0, max_steps=so.max_steps, peak_dt=so.peak_dt)
 
     def __getitem__(self, section: str) -> dict[str, Any]:
         return self.to_dict()[section]
@@ -327,7 +328,7 @@ def validate_config(raw: dict[str, Any] | PopulationConfig, source: str = "confi
         run.solver, run.rtol, run.atol, run.max_steps,
         _number(src, "solver.retry_rtol_factor", so["retry_rtol_factor"], "-", lo=0, lo_open=True),
         _number(src, "solver.retry_max_steps", so["retry_max_steps"], "steps", lo=1, integer=True),
-        dt0=run.dt0,
+        dt0=run.dt0, peak_dt=run.peak_dt,
     )  # fmt: skip
     check_nominal_plane(src, m["nominal"])
     pf = cfg["population"]["from"]
