@@ -36,27 +36,14 @@ import matplotlib.pyplot as plt
 import numpy as np
 from scipy import stats
 
+from neckjax.core.resources import find_file
 from neckjax.metrics import injury
 from neckjax.studies import population as pop
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"  # SMOKE=1 (CI): 16 members, 200 ms
 
 
-def find_study(name="studies/rear_population.toml"):
-    """The study file, from the repository root, from notebooks/, or shipped in the package."""
-    import neckjax
-
-    for base in (Path.cwd(), Path.cwd().parent, Path(neckjax.__file__).resolve().parent.parent):
-        if (base / name).exists():
-            return (base / name).resolve()
-    from neckjax.core.resources import resolve_shipped  # the copy shipped inside the installed package
-
-    if resolve_shipped(name).exists():
-        return resolve_shipped(name).resolve()
-    raise FileNotFoundError(f"{name} not found from {Path.cwd()} nor in the installed package")
-
-
-CONFIG = find_study()
+CONFIG = find_file("studies/rear_population.toml")
 cfg = pop.load_config(CONFIG)
 if SMOKE:
     cfg = pop.override(cfg, str(CONFIG), study={"n": 16, "chunk_size": 8}, model={"t_end": 0.2, "n_save": 101})

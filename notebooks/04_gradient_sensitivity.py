@@ -30,12 +30,12 @@
 
 # %%
 import os
-from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
 
 import neckjax as nj
+from neckjax.core.resources import find_file
 from neckjax.metrics import injury
 from neckjax.studies import sensitivity as sens
 from neckjax.cli.commands.sensitivity import load as load_sensitivity_config
@@ -43,19 +43,7 @@ from neckjax.cli.commands.sensitivity import load as load_sensitivity_config
 SMOKE = os.environ.get("SMOKE", "0") == "1"  # SMOKE=1 (CI): short window, 2 criteria, tiny Sobol
 
 
-def find_study(name="studies/rear_sensitivity.toml"):
-    """The study file, from the repository root, from notebooks/, or shipped in the package."""
-    for base in (Path.cwd(), Path.cwd().parent, Path(nj.__file__).resolve().parent.parent):
-        if (base / name).exists():
-            return (base / name).resolve()
-    from neckjax.core.resources import resolve_shipped  # the copy shipped inside the installed package
-
-    if resolve_shipped(name).exists():
-        return resolve_shipped(name).resolve()
-    raise FileNotFoundError(f"{name} not found from {Path.cwd()} nor in the installed package")
-
-
-study = load_sensitivity_config(find_study())
+study = load_sensitivity_config(find_file("studies/rear_sensitivity.toml"))
 g_cfg, s_cfg = study["gradients"], study["sobol"]
 case = nj.builtin(g_cfg["case"])
 params = nj.with_head_mass(nj.sagittal(), case.head_mass)

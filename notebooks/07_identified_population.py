@@ -42,25 +42,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from neckjax.experiments import catalog
+from neckjax.core.resources import find_file
 from neckjax.fit.mixed_problem import load_mixed
 from neckjax.fit.mixed_run import run_mixed
 from neckjax.studies import population as pop
 
 SMOKE = os.environ.get("SMOKE", "0") == "1"
 REDUCED_FREE = ("k_vest", "M_ext_max", "length", "theta0")  # free parameters of the reduced fit
-
-
-def find(name):
-    """A repository file, from the repository root, from notebooks/, or shipped in the package."""
-    import neckjax
-    from neckjax.core.resources import resolve_shipped
-
-    for base in (Path.cwd(), Path.cwd().parent, Path(neckjax.__file__).resolve().parent.parent):
-        if (base / name).exists():
-            return (base / name).resolve()
-    if resolve_shipped(name).exists():
-        return resolve_shipped(name).resolve()
-    raise FileNotFoundError(f"{name} not found from {Path.cwd()} nor in the installed package")
 
 
 def reduce(raw):
@@ -70,7 +58,7 @@ def reduce(raw):
     raw["mixed"].update(max_outer=1, pnls_steps=2, vpc_subjects=20, posterior_draws=8)
 
 
-FIT_FILE = find("fits/nbdl15g_frontal_mixed.toml")
+FIT_FILE = find_file("fits/nbdl15g_frontal_mixed.toml")
 cfg = load_mixed(FIT_FILE, edit=reduce if SMOKE else None)
 FIT_DIR = (Path(tempfile.mkdtemp(prefix="neckjax_mixed_smoke_")) if SMOKE
            else FIT_FILE.parent.parent / "out" / "fit-mixed")
@@ -151,7 +139,7 @@ ax.axis("off")
 # (identification) variance.
 
 # %%
-study = pop.load_config(find("studies/rear_population.toml"))
+study = pop.load_config(find_file("studies/rear_population.toml"))
 n_members = 16 if SMOKE else 200
 study = pop.override(study, study.source, study={"name": "identified_frontal", "n": n_members,
                                                  "chunk_size": 8 if SMOKE else 50},

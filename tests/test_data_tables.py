@@ -4,6 +4,8 @@ results are bit-identical to the former Python literals."""
 import json
 from pathlib import Path
 
+import pytest
+
 import neckjax as nj
 from neckjax.metrics import injury
 from neckjax.core.resources import shipped_dir
@@ -46,3 +48,19 @@ def test_registry_file_has_provenance_for_every_dataset():
             assert getattr(d, k).strip(), (d.name, k)
         assert d.files and all(len(f.sha256) == 64 for f in d.files)
         assert "@" in d.origin  # repository @ commit
+
+
+def test_find_file_from_the_working_directory_its_parent_or_the_package(tmp_path, monkeypatch):
+    from neckjax.core.resources import find_file
+
+    (tmp_path / "studies").mkdir()
+    own = tmp_path / "studies" / "rear_population.toml"
+    own.write_text("# a user's copy\n")
+    (tmp_path / "notebooks").mkdir()
+    monkeypatch.chdir(tmp_path / "notebooks")  # a notebook runs in notebooks/
+    assert find_file("studies/rear_population.toml") == own.resolve()
+    monkeypatch.chdir(tmp_path / "studies")  # neither here nor one up: the shipped copy
+    found = find_file("studies/rear_sensitivity.toml")
+    assert found == (shipped_dir("studies") / "rear_sensitivity.toml").resolve()
+    with pytest.raises(FileNotFoundError, match="studies/none.toml not found"):
+        find_file("studies/none.toml")

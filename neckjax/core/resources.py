@@ -46,6 +46,19 @@ def resolve_shipped(path: str | Path) -> Path:
     return p
 
 
+def find_file(name: str | Path) -> Path:
+    """A repository file such as ``studies/rear_population.toml`` (notebooks, scripts): from the
+    working directory, from its parent (a notebook runs in ``notebooks/``), else the copy shipped
+    with neckjax (:func:`resolve_shipped`); ``FileNotFoundError`` if none exists."""
+    for base in (Path.cwd(), Path.cwd().parent):
+        if (base / name).exists():
+            return (base / name).resolve()
+    shipped = resolve_shipped(name)
+    if shipped.exists():
+        return shipped.resolve()
+    raise FileNotFoundError(f"{name} not found from {Path.cwd()} nor in the installed package")
+
+
 def read_toml(path: str | Path, what: str = "config") -> dict[str, Any]:
     """Parse ``path`` as TOML; ``FileNotFoundError``/``ValueError`` name the file (``what``: which).
 
