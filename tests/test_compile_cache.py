@@ -17,8 +17,11 @@ import neckjax as nj
 from neckjax.core import executables
 r = nj.simulate(nj.sagittal(), nj.builtin("rear-32kmh").pulse, t_end=0.01, n_save=3)
 assert bool(r.ok)
+f = r.fine()  # the peak grid's outputs: a kept program too (op by op it took seconds)
 print(json.dumps({"counts": executables.COUNTS.get("_solve"),
-                  "head_x": np.asarray(r.head_x).tobytes().hex()}))
+                  "fine": executables.COUNTS.get("_fine_response"),
+                  "head_x": np.asarray(r.head_x).tobytes().hex(),
+                  "fine_x": np.asarray(f.head_x).tobytes().hex()}))
 """
 
 
@@ -32,19 +35,21 @@ def _run_snippet(env):
 
 @pytest.mark.e2e  # three fresh interpreters, two of which compile the solver (~1-2 min on 2 cores)
 def test_second_process_loads_the_executable_and_gets_the_same_bits(tmp_path):
-    """Process 1 compiles the solve and writes its executable; process 2 loads it (no compile);
-    both give the bits of a process that compiles with every cache off."""
+    """Process 1 compiles the solve and the peak-grid outputs and writes their executables;
+    process 2 loads them (no compile); both give the bits of a process that compiles with every
+    cache off."""
     env = dict(os.environ, NECKJAX_COMPILE_CACHE=str(tmp_path), JAX_PLATFORMS="cpu")
     env.pop("NECKJAX_NO_COMPILE_CACHE", None)
     first = _run_snippet(env)
-    assert first["counts"] == {"compiled": 1, "loaded": 0}
+    assert first["counts"] == first["fine"] == {"compiled": 1, "loaded": 0}
     names = [p.name for p in (tmp_path / "executables").iterdir()]
     assert any(n.startswith("_solve-") and n.endswith(".bin") for n in names), names
     second = _run_snippet(env)
-    assert second["counts"] == {"compiled": 0, "loaded": 1}
+    assert second["counts"] == second["fine"] == {"compiled": 0, "loaded": 1}
     fresh = _run_snippet(dict(env, NECKJAX_COMPILE_CACHE="0"))
-    assert fresh["counts"] == {"compiled": 1, "loaded": 0}  # memory only
+    assert fresh["counts"] == fresh["fine"] == {"compiled": 1, "loaded": 0}  # memory only
     assert first["head_x"] == second["head_x"] == fresh["head_x"]
+    assert first["fine_x"] == second["fine_x"] == fresh["fine_x"]
 
 
 def test_opt_out(tmp_path, monkeypatch):

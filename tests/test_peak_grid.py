@@ -7,6 +7,7 @@ refinement on known functions (fast), the criteria at n_save 151 against 12001 a
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -117,3 +118,33 @@ def test_head_peaks_of_a_long_run_do_not_depend_on_the_save_grid():
         assert a[k]["time_s"] == pytest.approx(b[k]["time_s"], abs=1e-4), k
     sampled = float(np.abs(np.asarray(runs[0].head_x)).max())
     assert abs(a["head_x_m"]["peak"]) > sampled + 1e-3  # the 601-sample grid missed > 1 mm
+
+
+def test_batched_peak_grid_outputs_equal_each_member():
+    """``Response.fine`` of a batch (one compiled program over the batch) gives each member's own
+    ``fine()``: made-up states on a short peak grid, so no solve is compiled."""
+    import diffrax
+
+    from neckjax.model.dynamics import HeadNeck, initial_state
+    from neckjax.simulation.simulate import _response
+
+    pulse = nj.builtin("rear-32kmh").pulse
+    t = jnp.linspace(0.0, 0.01, 5)
+    stats = {k: jnp.asarray(7) for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")}
+    members = []
+    for a in (0.01, -0.02):
+        field = HeadNeck(nj.sagittal(), pulse)
+        y0 = initial_state("1dof")
+        ys = y0 + a * jnp.sin(40.0 * t)[:, None] * jnp.arange(1, y0.size + 1)
+        members.append(_response(field, t[:2], ys[:2], diffrax.RESULTS.successful, stats,
+                                 fine_t=t, fine_y=ys))
+    batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *members)
+    together = batch.fine()
+    assert together.dense_grid and together.head_x.shape == (2, t.size)
+    for i, member in enumerate(members):
+        alone = member.fine()
+        for name in ("head_x", "head_rot", "oc_fz", "oc_my", "points_acc", "kinetic"):
+            np.testing.assert_allclose(np.asarray(getattr(together, name)[i]),
+                                       np.asarray(getattr(alone, name)), rtol=1e-12, atol=1e-15,
+                                       err_msg=name)
+    assert np.abs(np.asarray(together.head_rot[0] - together.head_rot[1])).max() > 1e-4

@@ -103,7 +103,7 @@ class Response(eqx.Module):
         evaluated from the dense solution, ``dense_grid=True``. Works on a batch (leading axes)."""
         if self.fine_t is None:
             return self
-        if self.fine_t.ndim > 1:
+        if self.fine_t.ndim > 2:
             return jax.vmap(Response.fine)(self)
         stats = {"num_steps": self.num_steps, "num_accepted_steps": self.num_accepted_steps,
                  "num_rejected_steps": self.num_rejected_steps}
@@ -111,7 +111,10 @@ class Response(eqx.Module):
         # index the pulse's tables with traced times
         field = jax.tree_util.tree_map(
             lambda x: asarray(x) if isinstance(x, np.ndarray) else x, self.field)
-        return _response(field, self.fine_t, self.fine_y, self.result, stats, dense=True)
+        # one compiled program, kept like the solver's (neckjax.core.executables): evaluated op by
+        # op it cost a second simulate process ~4 s of dispatch and small compilations
+        program = _fine_responses if self.fine_t.ndim > 1 else _fine_response
+        return executables.call(program, field, self.fine_t, self.fine_y, self.result, stats)
 
     @property
     def ok(self):
@@ -170,6 +173,16 @@ def _response(field, ts, ys, result, stats, *, fine_t=None, fine_y=None, dense=F
         num_rejected_steps=stats["num_rejected_steps"],
         fine_t=fine_t, fine_y=fine_y, field=None if fine_t is None else field, dense_grid=dense,
     )  # fmt: skip
+
+
+def _fine_response(field, fine_t, fine_y, result, stats):
+    """:meth:`Response.fine`'s program: the outputs on the peak grid (``dense_grid=True``)."""
+    return _response(field, fine_t, fine_y, result, stats, dense=True)
+
+
+def _fine_responses(field, fine_t, fine_y, result, stats):
+    """:func:`_fine_response` of a batch (every leaf has the batch as its leading axis)."""
+    return jax.vmap(_fine_response)(field, fine_t, fine_y, result, stats)
 
 
 def _solve(
