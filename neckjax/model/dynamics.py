@@ -62,6 +62,14 @@ def tail_masses(mass):
     return jnp.cumsum(mass[::-1])[::-1]
 
 
+def angle_difference_trig(Theta):
+    """(C, S) with C_kj = cos(Θ_k − Θ_j), S_kj = sin(Θ_k − Θ_j), through the angle-difference
+    identities (C = c cᵀ + s sᵀ, S = s cᵀ − c sᵀ): 16 transcendentals instead of 128 per call
+    (issue 21: 0.72 → 0.23 µs). S is exactly antisymmetric and C exactly symmetric."""
+    s, c = jnp.sin(Theta)[:, None], jnp.cos(Theta)[:, None]
+    return c * c.T + s * s.T, s * c.T - c * s.T
+
+
 def unit_vectors(Theta):
     """e_j = (-sin Θ_j, cos Θ_j) along link j, n_j = ∂e_j/∂Θ_j = (-cos Θ_j, -sin Θ_j)."""
     s, c = jnp.sin(Theta), jnp.cos(Theta)
@@ -71,8 +79,7 @@ def unit_vectors(Theta):
 def mass_matrix(Theta, l, params: NeckParams, model: str):
     """Generalized mass matrix A [kg m², kg m, kg] for q = (Θ) or (Θ, l)."""
     mu = tail_masses(params.mass)[_MAXIDX]
-    d = Theta[:, None] - Theta[None, :]
-    C, S = jnp.cos(d), jnp.sin(d)
+    C, S = angle_difference_trig(Theta)
     a_tt = mu * jnp.outer(l, l) * C + jnp.diag(params.inertia)
     if model == "1dof":
         return a_tt
@@ -84,8 +91,7 @@ def mass_matrix(Theta, l, params: NeckParams, model: str):
 def velocity_terms(Theta, l, Theta_dot, l_dot, params: NeckParams, model: str):
     """Centripetal/Coriolis terms h = B q̇^[2] (docs/model.md §2.1/§2.2)."""
     mu = tail_masses(params.mass)[_MAXIDX]
-    d = Theta[:, None] - Theta[None, :]
-    C, S = jnp.cos(d), jnp.sin(d)
+    C, S = angle_difference_trig(Theta)
     w2 = Theta_dot**2
     h_t = l * ((mu * S * l[None, :]) @ w2)
     if model == "1dof":
@@ -299,8 +305,8 @@ class HeadNeck(eqx.Module):
 
         mu_d = tail_masses(p.mass)
         mu = mu_d[_MAXIDX]
-        dd = Theta[:, None] - Theta[None, :]
-        Mc, Ms = mu * jnp.cos(dd), mu * jnp.sin(dd)
+        C, S = angle_difference_trig(Theta)
+        Mc, Ms = mu * C, mu * S
         sn, cs = jnp.sin(Theta), jnp.cos(Theta)
         L = l[:, None]  # row scaling diag(l) ·
         diag = jnp.diag
