@@ -123,7 +123,10 @@ def test_head_peaks_of_a_long_run_do_not_depend_on_the_save_grid():
 def test_batched_peak_grid_outputs_equal_each_member():
     """``Response.fine`` of a batch (one compiled program over the batch) gives each member's own
     ``fine()``: made-up states on a short peak grid, so no solve is compiled."""
+    import functools
+
     import diffrax
+    import equinox as eqx
 
     from neckjax.model.dynamics import HeadNeck, initial_state
     from neckjax.simulation.simulate import _response
@@ -131,13 +134,13 @@ def test_batched_peak_grid_outputs_equal_each_member():
     pulse = nj.builtin("rear-32kmh").pulse
     t = jnp.linspace(0.0, 0.01, 5)
     stats = {k: jnp.asarray(7) for k in ("num_steps", "num_accepted_steps", "num_rejected_steps")}
+    make = eqx.filter_jit(functools.partial(_response, fine_t=t))  # one program, not op by op
     members = []
     for a in (0.01, -0.02):
         field = HeadNeck(nj.sagittal(), pulse)
         y0 = initial_state("1dof")
         ys = y0 + a * jnp.sin(40.0 * t)[:, None] * jnp.arange(1, y0.size + 1)
-        members.append(_response(field, t[:2], ys[:2], diffrax.RESULTS.successful, stats,
-                                 fine_t=t, fine_y=ys))
+        members.append(make(field, t[:2], ys[:2], diffrax.RESULTS.successful, stats, fine_y=ys))
     batch = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *members)
     together = batch.fine()
     assert together.dense_grid and together.head_x.shape == (2, t.size)

@@ -24,7 +24,16 @@ def _ci_mark_expressions() -> list[str]:
 def test_ci_runs_the_readme_test_command_first_then_the_rest():
     exprs = _ci_mark_expressions()
     assert exprs == ["not slow", "slow or e2e"], exprs
-    assert 'python -m pytest -m "not slow"' in (ROOT / "README.md").read_text(encoding="utf-8")
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    quick = re.search(r"## Quick start\s+```bash\n(.*?)```", readme, re.S)
+    assert quick, "README has no Quick start block"
+    commands = quick.group(1).strip().splitlines()
+    assert len(commands) == 2, commands
+    test_cmd = commands[1].strip()
+    assert test_cmd.startswith('pip install ".[test]" && python -m pytest -m "not slow"'), test_cmd
+    ci = [ln.split("  #")[0].strip() for ln in (ROOT / ".ci" / "run").read_text().splitlines()
+          if "python -m pytest" in ln and not ln.lstrip().startswith("#")]
+    assert ci[0] == test_cmd, (ci[0], test_cmd)  # literally the README's command, first
 
 
 def test_every_test_is_in_exactly_one_ci_command():
