@@ -154,6 +154,31 @@ def test_failed_jacobian_at_an_accepted_point_reuses_the_last_one(fitted):
     np.testing.assert_allclose(fit.theta, ref.theta, atol=1e-2)
 
 
+def test_stalled_pnls_is_not_converged(fitted):
+    """Every trial point fails (a non-finite forward solve): the PNLS cannot move β or the EBEs, the
+    LME step settles θ on the start's linearisation, and the OFV stops changing. That is no
+    optimum: the fit must not say converged (an NBDL run with NaN Jacobians once did)."""
+    data, u, _, _ = fitted
+    fwd = toy.fwd_fn(u)
+
+    def failing(Phi):
+        return np.asarray(fwd(Phi)) * np.nan
+
+    # ofv_tol wide enough that the OFV and θ tests alone pass from the third iteration on
+    fit = fit_mixed(toy.jac_fn(u), data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=6, ar1=False,
+                    fwd_fn=failing, ofv_tol=50.0)
+    steady = [abs(a["ofv"] - b["ofv"]) < 50.0 and b["max_dtheta"] < 1e-2
+              for a, b in zip(fit.history, fit.history[1:])]
+    assert any(steady)  # the old test (OFV and θ only) would have said converged
+    assert not fit.converged
+    assert all(h["pnls_stalled"] and h["pnls_accepted"] == 0 for h in fit.history)
+    np.testing.assert_array_equal(fit.beta, toy.TRUE_BETA + 0.2)  # never moved
+    # the same fit with working solves converges, and its last PNLS stage did not stall
+    ok = fit_mixed(toy.jac_fn(u), data, toy.RIDX, toy.TRUE_BETA + 0.2, max_outer=15, ar1=False,
+                   fwd_fn=fwd)
+    assert ok.converged and not ok.history[-1]["pnls_stalled"]
+
+
 def test_warm_started_refit_needs_few_iterations(fitted):
     """A fit started from a converged fit's β, EBEs and θ converges again at once (two outer
     iterations: the OFV test needs a previous value) at the same estimates."""

@@ -278,7 +278,9 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
     held at ``theta0`` (e.g. ω → 0 to reproduce a pooled fit). ``b0``: start EBEs (n, q), e.g. of a
     previous fit (default 0). A PNLS stage ends after ``pnls_steps`` accepted LM steps or when a
     step lowers its cost by less than the fraction ``pnls_rtol``. Converged when an outer
-    iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol``. The LM damping
+    iteration changes the OFV by less than ``ofv_tol`` and θ by less than ``tol`` and its PNLS
+    stage did not stall (no trial lowering the cost although the undamped Gauss-Newton model
+    predicts a decrease of at least the fraction ``pnls_rtol``: failed solves, e.g.). The LM damping
     λ follows Nielsen's gain-ratio rule; ``verbose`` logs every trial point."""
     from scipy.optimize import minimize
 
@@ -335,6 +337,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
         r, Jr = (np.asarray(a) for a in stacked(theta, f, J, beta, b))
         cost = float(r @ r)
         valid = (beta, b, f, J)  # the last accepted point with its own (finite) Jacobian
+        n_accepted, stalled = 0, False
         for _ in range(pnls_steps):
             H, g = Jr.T @ Jr, Jr.T @ r
             accepted = False
@@ -377,10 +380,22 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                     lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * min(gain, 1.0) - 1.0) ** 3), 1e-9)
                     nu = 2.0
                     accepted = True
+                    n_accepted += 1
                     break
                 lam *= nu
                 nu *= 2.0
-            if not accepted or rel < pnls_rtol:
+            if not accepted:
+                # no trial lowered the cost: at a stationary point the model predicts no decrease
+                # either; if it predicted one, the trials failed (non-finite solves) or the model
+                # is wrong there, and the PNLS did not reach its optimum
+                gn = _solve_lm(H, g, 0.0)  # the undamped step: the most the model predicts
+                gn_pred = -float(2.0 * g @ gn + gn @ H @ gn)
+                stalled = gn_pred > pnls_rtol * max(cost, 1e-300)
+                if stalled and log:
+                    log(f"mixed:   PNLS stalled: no trial lowered the cost {cost:.6g} although "
+                        f"the Gauss-Newton model predicts a decrease of {gn_pred:.3g}")
+                break
+            if rel < pnls_rtol:
                 break
         if valid[0] is not beta:  # ended on a point without its own Jacobian: back to the last one
             beta, b, f, J = valid
@@ -414,12 +429,15 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                            prior_f(jnp.asarray(beta))))
         history.append({"outer": outer, "ofv": ofv, "lme": lme_value, "pnls_cost": cost,
                         "max_dtheta": dtheta, "jacobians": counter["jac"],
-                        "forward_solves": counter["fwd"]})
+                        "forward_solves": counter["fwd"], "pnls_accepted": n_accepted,
+                        "pnls_stalled": stalled})
         if log:
             log(f"mixed: outer {outer}: OFV {ofv:.6g} (LME {lme_value:.6g}), "
                 f"max |Δθ| {dtheta:.3g}, {counter['jac']} Jacobians, {counter['fwd']} forward "
                 "solves")
-        if ofv_old is not None and abs(ofv_old - ofv) < ofv_tol and dtheta < tol:
+        # a stalled PNLS leaves β and the EBEs where they were, so a steady OFV and θ would
+        # say nothing about the optimum: not converged
+        if ofv_old is not None and abs(ofv_old - ofv) < ofv_tol and dtheta < tol and not stalled:
             converged = True
             break
         ofv_old = ofv

@@ -136,7 +136,8 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
          [[s, r["name"], r["eta"], r["value"]] for s, rows in pop["ebes"].items() for r in rows])
     cov_cols = ["subject", "channel", "fit_within_sd", "model_in_corridor", "measured_in_corridor"]
     _csv(out, "coverage.csv", cov_cols, [[r[c] for c in cov_cols] for r in cov_rows])
-    hist_cols = ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians", "forward_solves"]
+    hist_cols = ["outer", "ofv", "lme", "pnls_cost", "max_dtheta", "jacobians", "forward_solves",
+                 "pnls_accepted", "pnls_stalled"]
     _csv(out, "history.csv", ["stage"] + hist_cols,
          [[k] + [h[c] for c in hist_cols] for k, st in enumerate(stages) for h in st.history])
     n_jac = sum(st.jacobians for st in stages)
