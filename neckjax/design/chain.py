@@ -36,9 +36,11 @@ class ChainOptions(eqx.Module):
 
     Attributes:
         force_model, n_cells, opts: crush curve (:func:`neckjax.design.absorber.crush_curve`).
-        model, law, limits, gravity, muscles, solver, rtol, atol, dt0, max_steps, peak_dt: the neck's
-            :class:`~neckjax.simulation.config.RunConfig` fields (:attr:`run`), defaults
+        run: the neck's :class:`~neckjax.simulation.config.RunConfig` (model, law, limits,
+            gravity, muscles, solver, tolerances, ``max_steps``, ``peak_dt``); default
             ``FORMAT_DEFAULTS["design"]`` (rtol 1e-4, atol 1e-6, else the RunConfig defaults).
+            Its fields may also be given as keywords (``ChainOptions(rtol=1e-8)``), which replace
+            those of ``run``.
         t_end: end of the neck simulation [s]; all criteria are taken over ``[0, t_end]``
             (NIC over ``nic_window`` within it).
         n_save: saved samples of the neck response over ``[0, t_end]``.
@@ -47,31 +49,24 @@ class ChainOptions(eqx.Module):
             (``neckjax.metrics.injury.smooth_max``), an upper bound within ``T log n``.
     """
 
-    force_model: str = eqx.field(static=True, default="mean")
-    n_cells: int = eqx.field(static=True, default=160)
-    opts: CrushOptions = eqx.field(static=True, default=ABSORBER_OPTIONS)
-    model: str = eqx.field(static=True, default=_RUN.model)
-    law: str = eqx.field(static=True, default=_RUN.law)
-    limits: str = eqx.field(static=True, default=_RUN.limits)
-    t_end: float = eqx.field(static=True, default=0.15)
-    n_save: int = eqx.field(static=True, default=301)
-    rtol: float = eqx.field(static=True, default=_RUN.rtol)
-    atol: float = eqx.field(static=True, default=_RUN.atol)
-    solver: str = eqx.field(static=True, default=_RUN.solver)
-    nic_window: tuple[float, float] = eqx.field(static=True, default=(0.0, 0.150))
-    temperature: float | None = eqx.field(static=True, default=None)
-    max_steps: int = eqx.field(static=True, default=_RUN.max_steps)
-    gravity: bool = eqx.field(static=True, default=_RUN.gravity)
-    muscles: str = eqx.field(static=True, default=_RUN.muscles)
-    dt0: float = eqx.field(static=True, default=_RUN.dt0)
-    peak_dt: float = eqx.field(static=True, default=_RUN.peak_dt)
+    force_model: str = eqx.field(static=True)
+    n_cells: int = eqx.field(static=True)
+    opts: CrushOptions = eqx.field(static=True)
+    t_end: float = eqx.field(static=True)
+    n_save: int = eqx.field(static=True)
+    nic_window: tuple[float, float] = eqx.field(static=True)
+    temperature: float | None = eqx.field(static=True)
+    run: RunConfig = eqx.field(static=True)
 
-    @property
-    def run(self) -> RunConfig:
-        """The neck's run configuration (validated; recorded in ``neckjax design``'s summary)."""
-        return RunConfig(model=self.model, law=self.law, limits=self.limits, gravity=self.gravity,
-                         muscles=self.muscles, solver=self.solver, rtol=self.rtol, atol=self.atol,
-                         dt0=self.dt0, max_steps=self.max_steps, peak_dt=self.peak_dt)
+    def __init__(self, *, force_model: str = "mean", n_cells: int = 160,
+                 opts: CrushOptions = ABSORBER_OPTIONS, t_end: float = 0.15, n_save: int = 301,
+                 nic_window: tuple[float, float] = (0.0, 0.150), temperature: float | None = None,
+                 run: RunConfig | None = None, **run_fields):
+        self.force_model, self.n_cells, self.opts = force_model, n_cells, opts
+        self.t_end, self.n_save, self.nic_window = t_end, n_save, tuple(nic_window)
+        self.temperature = temperature
+        # one place for the run options: a RunConfig (validated), its keywords replacing fields
+        self.run = (_RUN if run is None else run).replace(**run_fields)
 
 
 _DEFAULT = ChainOptions()

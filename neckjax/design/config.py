@@ -287,7 +287,7 @@ def load_config(path: str | Path) -> DesignConfig:
     run = parse_table(str(path), "neck", nk, base=base)
     opts = ChainOptions(
         force_model=fm, t_end=t_end, n_save=round(t_end / 5e-4) + 1,
-        nic_window=(0.0, min(0.150, t_end)), **run.simulate_kwargs(),
+        nic_window=(0.0, min(0.150, t_end)), run=run,
     )  # fmt: skip
     return DesignConfig(
         str(path), vname, vehicle, pname, params, sv["mass"], sv["stroke_available"] * 1e-3,

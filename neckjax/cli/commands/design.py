@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if flags:
         import dataclasses
 
-        o = dataclasses.replace(o, **o.run.replace(**flags).simulate_kwargs())
+        o = dataclasses.replace(o, run=o.run.replace(**flags))
     from neckjax.core import executables
 
     # each program is kept in the executable cache: a second `neckjax design` loads all three
