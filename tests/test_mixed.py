@@ -272,14 +272,16 @@ def _mixed_text(**repl):
     ('max_outer = 6', 'max_outer = 0', "mixed.max_outer"),
     ('ofv_tol = 5.0', 'ofv_tol = 0', "mixed.ofv_tol"),
     ('pnls_rtol = 1e-4', 'pnls_rtol = "small"', "mixed.pnls_rtol"),
-    ('seed = 0', 'seed = 0\nbogus = 1', "mixed.bogus"),
+    ('seed = 0', 'seed = 0\nbogus = 1', "unknown key 'bogus' in [mixed]"),
     ('inputs = "subjects"', 'inputs = "mean"', "experiments[0].inputs"),
 ])
 def test_bad_mixed_file_names_the_key(tmp_path, old, new, key):
     from neckjax.fit.mixed_problem import load_mixed
 
+    import re
+
     p = _write(tmp_path, _mixed_text(**{old: new}))
-    with pytest.raises(ValueError, match=rf"{p}: {key.replace('[', '.').replace(']', '.')}"):
+    with pytest.raises(ValueError, match=re.escape(f"{p}: {key}")):
         load_mixed(p)
 
 

@@ -36,12 +36,36 @@ import hashlib
 import json
 import numpy as np
 
-__all__ = ["MIXED_DEFAULTS", "MixedConfig", "load_mixed", "is_mixed", "SubjectProblem"]
+__all__ = ["MIXED_DEFAULTS", "MIXED_SPECS", "MixedConfig", "load_mixed", "is_mixed", "SubjectProblem"]
 
-MIXED_DEFAULTS = {"random": [], "covariance": "diagonal", "residual": "ar1", "omega0": 0.1,
-                  "max_outer": 6, "pnls_steps": 2, "drop_unsupported": True, "omega_min": 0.02,
-                  "rse_max": 1.0, "vpc_subjects": 1000, "seed": 0, "posterior_draws": 200,
-                  "ofv_tol": 0.05, "theta_tol": 0.01, "pnls_rtol": 1e-6}
+def _specs():
+    from neckjax.core.schema import Spec
+
+    def pos(default, help_):
+        return Spec("float", default=default, lo=0.0, lo_open=True, help=help_)
+
+    return {
+        "random": Spec("list[str]", default=[], help="free-parameter labels with a random effect"),
+        "covariance": Spec("choice", default="diagonal", choices=("diagonal", "full")),
+        "residual": Spec("choice", default="ar1", choices=("ar1", "iid")),
+        "omega0": pos(0.1, "start SD of every random effect (z units)"),
+        "max_outer": Spec("int", default=6, lo=1, help="Lindstrom-Bates iterations"),
+        "pnls_steps": Spec("int", default=2, lo=1, help="accepted LM steps per PNLS stage"),
+        "drop_unsupported": Spec("bool", default=True),
+        "omega_min": pos(0.02, "omega below this (z units) is not supported"),
+        "rse_max": pos(1.0, "SE(log omega) above this is not supported"),
+        "vpc_subjects": Spec("int", default=1000, lo=1),
+        "seed": Spec("int", default=0, lo=0),
+        "posterior_draws": Spec("int", default=200, lo=1),
+        "ofv_tol": pos(0.05, "OFV change of a converged iteration"),
+        "theta_tol": pos(0.01, "largest variance-parameter change of a converged iteration"),
+        "pnls_rtol": pos(1e-6, "a PNLS stage ends when a step gains less than this fraction"),
+    }  # fmt: skip
+
+
+#: the keys of ``[mixed]`` (:mod:`neckjax.core.schema` specs: type, bounds, default)
+MIXED_SPECS = _specs()
+MIXED_DEFAULTS = {k: s.default for k, s in MIXED_SPECS.items()}
 
 
 class MixedConfig:
@@ -74,6 +98,7 @@ def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConf
     given, changes the file's parsed tables in place before validation (e.g. a reduced fit in a
     notebook: fewer parameters, one iteration); the hash then follows the edited content."""
     from neckjax.core.resources import read_toml
+    from neckjax.core.schema import parse
     from neckjax.fit.config import RUN_FIELDS, resolve, validate
 
     path = resolve(path_or_name)
@@ -88,11 +113,8 @@ def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConf
     mixed = raw.pop("mixed", None)
     if not isinstance(mixed, dict):
         raise _err(src, "mixed", "a [mixed] table is required (at least 'random')")
-    unknown = sorted(set(mixed) - set(MIXED_DEFAULTS))
-    if unknown:
-        raise _err(src, f"mixed.{unknown[0]}", f"unknown key; known keys of [mixed]: "
-                   f"{sorted(MIXED_DEFAULTS)}")
-    m = {**copy.deepcopy(MIXED_DEFAULTS), **mixed}
+    # unknown keys, types and bounds, named as every table is (neckjax.core.schema)
+    m = copy.deepcopy(parse(src, "mixed", mixed, MIXED_SPECS))
     raw["fit"]["kind"] = "dynamic"
     if run:
         bad = sorted(set(run) - set(RUN_FIELDS))
@@ -104,24 +126,6 @@ def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConf
         if e.get("inputs") != "subjects":
             raise _err(src, f"experiments[{i}].inputs", "a mixed fit needs inputs = 'subjects' "
                        "(each subject's own input and own response)")
-    if m["covariance"] not in ("diagonal", "full"):
-        raise _err(src, "mixed.covariance", f"'diagonal' or 'full', got {m['covariance']!r}")
-    if m["residual"] not in ("ar1", "iid"):
-        raise _err(src, "mixed.residual", f"'ar1' or 'iid', got {m['residual']!r}")
-    for key, lo, integer in (("omega0", 0.0, False), ("max_outer", 1, True),
-                             ("ofv_tol", 0.0, False), ("theta_tol", 0.0, False),
-                             ("pnls_rtol", 0.0, False),
-                             ("pnls_steps", 1, True), ("omega_min", 0.0, False),
-                             ("rse_max", 0.0, False), ("vpc_subjects", 1, True),
-                             ("seed", 0, True), ("posterior_draws", 1, True)):
-        v = m[key]
-        ok = isinstance(v, int) if integer else isinstance(v, (int, float))
-        if isinstance(v, bool) or not ok or v < lo or (not integer and v <= lo and lo == 0.0):
-            raise _err(src, f"mixed.{key}", f"expected {'an integer' if integer else 'a number'} "
-                       f"{'>=' if integer else '>'} {lo} [-], got {v!r}")
-    if not isinstance(m["drop_unsupported"], bool):
-        raise _err(src, "mixed.drop_unsupported", f"expected true or false, got "
-                   f"{m['drop_unsupported']!r}")
     _check_random(src, fit, m["random"])
     digest = hashlib.sha256((fit.hash + json.dumps(m, sort_keys=True)).encode()).hexdigest()[:16]
     return MixedConfig(fit, m, src, digest)
