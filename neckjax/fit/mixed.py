@@ -258,6 +258,12 @@ def _ofv_jit(vp, ridx, data, theta, f, J, b, prior_r):
     return laplace_ofv(vp, data, np.asarray(ridx), theta, f, J, b, prior_r)
 
 
+def _predicted_decrease(H, g, step):
+    """Decrease of the cost r·r that the Gauss-Newton model (H = JᵀJ, g = Jᵀr) predicts for
+    ``step``."""
+    return -float(2.0 * g @ step + step @ H @ step)
+
+
 def _solve_lm(H, g, lam):
     D = np.diag(np.maximum(np.diag(H), 1e-12))
     return -np.linalg.solve(H + lam * D + 1e-12 * np.eye(H.shape[0]), g)
@@ -343,7 +349,7 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
             accepted = False
             for _try in range(6):
                 step = _solve_lm(H, g, lam)
-                pred = -float(2.0 * g @ step + step @ H @ step)  # Gauss-Newton model's decrease
+                pred = _predicted_decrease(H, g, step)
                 beta_t, b_t = beta + step[:p], b + step[p:].reshape(n, q)
                 if fwd_fn is not None:  # trial: a forward solve; the residuals need no Jacobian
                     f_t = forward(beta_t, b_t)
@@ -388,8 +394,8 @@ def fit_mixed(jac_fn: Callable, data: MixedData, ridx, beta0, *, prior: Callable
                 # no trial lowered the cost: at a stationary point the model predicts no decrease
                 # either; if it predicted one, the trials failed (non-finite solves) or the model
                 # is wrong there, and the PNLS did not reach its optimum
-                gn = _solve_lm(H, g, 0.0)  # the undamped step: the most the model predicts
-                gn_pred = -float(2.0 * g @ gn + gn @ H @ gn)
+                # the undamped step: the most the model predicts
+                gn_pred = _predicted_decrease(H, g, _solve_lm(H, g, 0.0))
                 stalled = gn_pred > pnls_rtol * max(cost, 1e-300)
                 if stalled and log:
                     log(f"mixed:   PNLS stalled: no trial lowered the cost {cost:.6g} although "

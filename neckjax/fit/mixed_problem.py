@@ -36,35 +36,34 @@ import hashlib
 import json
 import numpy as np
 
-__all__ = ["MIXED_DEFAULTS", "MIXED_SPECS", "MixedConfig", "load_mixed", "is_mixed", "SubjectProblem"]
+from neckjax.core.schema import Spec, parse
 
-def _specs():
-    from neckjax.core.schema import Spec
+__all__ = ["MIXED_DEFAULTS", "MIXED_SPECS", "MixedConfig", "load_mixed", "is_mixed",
+           "SubjectProblem"]
 
-    def pos(default, help_):
-        return Spec("float", default=default, lo=0.0, lo_open=True, help=help_)
 
-    return {
-        "random": Spec("list[str]", default=[], help="free-parameter labels with a random effect"),
-        "covariance": Spec("choice", default="diagonal", choices=("diagonal", "full")),
-        "residual": Spec("choice", default="ar1", choices=("ar1", "iid")),
-        "omega0": pos(0.1, "start SD of every random effect (z units)"),
-        "max_outer": Spec("int", default=6, lo=1, help="Lindstrom-Bates iterations"),
-        "pnls_steps": Spec("int", default=2, lo=1, help="accepted LM steps per PNLS stage"),
-        "drop_unsupported": Spec("bool", default=True),
-        "omega_min": pos(0.02, "omega below this (z units) is not supported"),
-        "rse_max": pos(1.0, "SE(log omega) above this is not supported"),
-        "vpc_subjects": Spec("int", default=1000, lo=1),
-        "seed": Spec("int", default=0, lo=0),
-        "posterior_draws": Spec("int", default=200, lo=1),
-        "ofv_tol": pos(0.05, "OFV change of a converged iteration"),
-        "theta_tol": pos(0.01, "largest variance-parameter change of a converged iteration"),
-        "pnls_rtol": pos(1e-6, "a PNLS stage ends when a step gains less than this fraction"),
-    }  # fmt: skip
+def _positive(default, help_):
+    return Spec("float", default=default, lo=0.0, lo_open=True, help=help_)
 
 
 #: the keys of ``[mixed]`` (:mod:`neckjax.core.schema` specs: type, bounds, default)
-MIXED_SPECS = _specs()
+MIXED_SPECS = {
+    "random": Spec("list[str]", default=[], help="free-parameter labels with a random effect"),
+    "covariance": Spec("choice", default="diagonal", choices=("diagonal", "full")),
+    "residual": Spec("choice", default="ar1", choices=("ar1", "iid")),
+    "omega0": _positive(0.1, "start SD of every random effect (z units)"),
+    "max_outer": Spec("int", default=6, lo=1, help="Lindstrom-Bates iterations"),
+    "pnls_steps": Spec("int", default=2, lo=1, help="accepted LM steps per PNLS stage"),
+    "drop_unsupported": Spec("bool", default=True),
+    "omega_min": _positive(0.02, "omega below this (z units) is not supported"),
+    "rse_max": _positive(1.0, "SE(log omega) above this is not supported"),
+    "vpc_subjects": Spec("int", default=1000, lo=1),
+    "seed": Spec("int", default=0, lo=0),
+    "posterior_draws": Spec("int", default=200, lo=1),
+    "ofv_tol": _positive(0.05, "OFV change of a converged iteration"),
+    "theta_tol": _positive(0.01, "largest variance-parameter change of a converged iteration"),
+    "pnls_rtol": _positive(1e-6, "a PNLS stage ends when a step gains less than this fraction"),
+}  # fmt: skip
 MIXED_DEFAULTS = {k: s.default for k, s in MIXED_SPECS.items()}
 
 
@@ -98,7 +97,6 @@ def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConf
     given, changes the file's parsed tables in place before validation (e.g. a reduced fit in a
     notebook: fewer parameters, one iteration); the hash then follows the edited content."""
     from neckjax.core.resources import read_toml
-    from neckjax.core.schema import parse
     from neckjax.fit.config import RUN_FIELDS, resolve, validate
 
     path = resolve(path_or_name)
