@@ -25,6 +25,24 @@ import matplotlib
 matplotlib.use("Agg")
 
 _CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+def pytest_configure(config):
+    """One CPU per test process, set before any test starts JAX's backend: each pytest-xdist
+    worker (gw0 -> the first CPU, gw1 -> the second, ...) or a serial run; never the xdist
+    controller, whose workers inherit its CPUs. XLA's intra-op pool then has one thread, which
+    rules out jaxlib 0.10's deadlock of batched LAPACK calls that wait on their own pool
+    (neckjax/core/threads.py; it hung the design gradient check) and keeps two workers from
+    oversubscribing two cores. NECKJAX_TEST_PIN=0 leaves the affinity alone."""
+    if os.environ.get("NECKJAX_TEST_PIN", "1") == "0":
+        return
+    worker = getattr(config, "workerinput", None)
+    if worker is None and (config.getoption("numprocesses", None) or 0):
+        return  # the controller of pytest -n N
+    from neckjax.core.threads import pin_to_one_cpu
+
+    slot = int(worker["workerid"].lstrip("gw")) if worker else 0
+    pin_to_one_cpu(slot)
 _ORIGIN = ("raw.githubusercontent.com", 443)
 
 

@@ -22,8 +22,12 @@ They are derived here with sympy straight from the Lagrangian, for the 1-DOF mod
   non-rotating axes): Q_k = sum_i m_i g . d r_i / d q_k.
 
 Lagrange: d/dt dT/dqdot - dT/dq + dV/dq + dR/dqdot = Q, i.e. M(q, beta) qddot = F(q, qdot, beta, ...).
-sympy returns M = d^2T/dqdot^2 and the remainder; both are lambdified to NumPy (with common
-subexpressions eliminated) and cached per process. The state is integrated with scipy's Radau.
+sympy returns M = d^2T/dqdot^2 and the remainder; both are compiled to C (common subexpressions
+eliminated; lambdified to NumPy without a C compiler) and cached per process. The state is
+integrated with scipy's Radau, on a right-hand side that is one C function: the derived M, F, Q,
+the joint law and stops as sympy Piecewise expressions, and a Gaussian elimination for qdd
+(:func:`compiled_rhs`; the NumPy right-hand side, :meth:`Reference.rhs_numpy`, is ~1 ms a call and
+is checked equal to it).
 
 Energy bookkeeping (used as a self-check): with E = T + V,
     dE/dt = Q . dTheta/dt - 2 R - M1_total * dbeta/dt,
@@ -73,6 +77,7 @@ class Derived:
     jphi: np.ndarray  # (N, nq) = d phi / d q (constant)
     backend: str  # "c" (compiled with the system C compiler) or "numpy" (lambdify)
     seconds: float  # derivation + lambdify time
+    sym: dict  # the sympy symbols and expressions (q, qd, B, acc, P, M, F, Q, phi)
 
 
 def _sym_vec(name, n=N):
@@ -147,6 +152,8 @@ def derive(model: str) -> Derived:
     jphi = np.array([[float(sp.diff(f, a)) for a in q] for f in phi])
 
     P_args = [m, inert, l0, th0, c, ce, ke]
+    sym = dict(q=q, qd=qd, B=[b, bd, bdd], acc=[ax, az], P=sum(P_args, []), M=list(Mmat), F=F, Q=Q,
+               phi=phi)  # fmt: skip
     mods = [{"sin": math.sin, "cos": math.cos}, "numpy"]
     f_kin = sp.lambdify([q, qd, [b, bd, bdd], P_args], T, modules=mods, cse=True)
     f_head = sp.lambdify([q, b, P_args], [xs[-1], zs[-1]], modules=mods, cse=True)
@@ -186,14 +193,17 @@ def derive(model: str) -> Derived:
         jphi=jphi,
         backend=backend,
         seconds=time.perf_counter() - t_start,
+        sym=sym,
     )
 
 
-def _compile_c(groups, outputs, name):
+def _compile_c(groups, outputs, name, epilogue="", n_out=None):
     """C code for ``outputs`` (common subexpressions eliminated), compiled and loaded with ctypes.
 
-    Returns ``f(*arrays) -> ndarray`` or None when no C compiler works (or NECKJAX_REF_NUMPY=1).
-    The shared object is cached by the hash of its source under the temp directory.
+    ``epilogue``: C statements run after ``out`` is filled (they may rewrite it); ``n_out``: the
+    length of ``out`` if not ``len(outputs)``. Returns ``f(*arrays) -> ndarray`` or None when no C
+    compiler works (or NECKJAX_REF_NUMPY=1). The shared object is cached by the hash of its source
+    under the temp directory.
     """
     if os.environ.get("NECKJAX_REF_NUMPY") == "1":
         return None
@@ -210,7 +220,8 @@ def _compile_c(groups, outputs, name):
     for k, expr in enumerate(red):
         lines.append(f"  out[{k}] = {sp.ccode(expr)};")
     args = ", ".join(f"const double *{g}" for g, _ in groups)
-    src = f"#include <math.h>\nvoid {name}({args}, double *out) {{\n" + "\n".join(lines) + "\n}\n"
+    src = (f"#include <math.h>\nvoid {name}({args}, double *out) {{\n" + "\n".join(lines) + "\n"
+           + epilogue + "}\n")  # fmt: skip
     key = hashlib.sha1(src.encode()).hexdigest()[:16]
     cache = Path(tempfile.gettempdir()) / f"neckjax-ref-{os.getuid() if hasattr(os, 'getuid') else 0}"
     cache.mkdir(parents=True, exist_ok=True)
@@ -232,7 +243,7 @@ def _compile_c(groups, outputs, name):
     dp = ctypes.POINTER(ctypes.c_double)
     fn.argtypes = [dp] * (len(groups) + 1)
     fn.restype = None
-    n_out = len(outputs)
+    n_out = len(outputs) if n_out is None else n_out
 
     def call(*arrays):
         bufs = [np.ascontiguousarray(a, dtype=float) for a in arrays]
@@ -347,6 +358,90 @@ def limit_energy(phi, p: RefParams, limits: str):
     return p.k_lim * (_pen_int(phi - p.lim_ext, d) + _pen_int(-phi - p.lim_flex, d))
 
 
+def _sym_law(phi, a_f, b_f, a_e, b_e, deg, law: str):
+    """law_moment as a sympy expression (the same branches and formula)."""
+    from sympy.codegen.cfunctions import expm1
+
+    u_e, u_f = b_e * phi / deg, -b_f * phi / deg
+    if law == "camacho":
+        ext, flex = a_e * expm1(u_e), -a_f * expm1(u_f)
+    elif law == "thesis":
+        ext, flex = a_e * u_e * sp.exp(u_e), -a_f * u_f * sp.exp(u_f)
+    else:
+        raise ValueError(law)
+    return sp.Piecewise((ext, phi >= 0), (flex, True))
+
+
+def _sym_pen(x, d):
+    """_pen as a sympy expression."""
+    u = x / d
+    return sp.Piecewise((0, x <= 0), (d * (u**3 - u**4 / 2), x <= d), (x - d / 2, True))
+
+
+def _sym_limit(phi, l_f, l_e, k, d, limits: str):
+    """limit_moment as a sympy expression."""
+    if limits == "none":
+        return sp.Integer(0)
+    if limits == "stop":
+        return k * (sp.Piecewise((phi - l_e, phi > l_e), (0, True))
+                    - sp.Piecewise((-phi - l_f, -phi > l_f), (0, True)))  # fmt: skip
+    if limits != "smooth":
+        raise ValueError(limits)
+    return k * (_sym_pen(phi - l_e, d) - _sym_pen(-phi - l_f, d))
+
+
+_GAUSS_C = """  {{ /* qdd: M x = F by Gaussian elimination with partial pivoting, written over F */
+    double a[{n}][{n1}];
+    int i, j, k;
+    for (i = 0; i < {n}; i++) {{
+      for (j = 0; j < {n}; j++) a[i][j] = out[i * {n} + j];
+      a[i][{n}] = out[{n} * {n} + i];
+    }}
+    for (k = 0; k < {n}; k++) {{
+      int p = k;
+      for (i = k + 1; i < {n}; i++) if (fabs(a[i][k]) > fabs(a[p][k])) p = i;
+      if (p != k) for (j = k; j <= {n}; j++) {{ double t = a[k][j]; a[k][j] = a[p][j]; a[p][j] = t; }}
+      for (i = k + 1; i < {n}; i++) {{
+        double f = a[i][k] / a[k][k];
+        for (j = k; j <= {n}; j++) a[i][j] -= f * a[k][j];
+      }}
+    }}
+    for (i = {n} - 1; i >= 0; i--) {{
+      double s = a[i][{n}];
+      for (j = i + 1; j < {n}; j++) s -= a[i][j] * out[{n} * {n} + j];
+      out[{n} * {n} + i] = s / a[i][i];
+    }}
+  }}
+"""
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_rhs(model: str, law: str, limits: str):
+    """The whole right-hand side of M qdd = F in one C function, or None without a C compiler.
+
+    The derived M, F and Q (:func:`derive`), the joint law and stop moments (the formulas of
+    :func:`law_moment` and :func:`limit_moment` as sympy ``Piecewise``) subtracted as
+    (dphi/dq)^T M(phi), and the solve for qdd. ``f(q, qd, B, acc, P, L)`` with
+    ``L = (A_flex, B_flex, A_ext, B_ext, lim_flex, lim_ext) (8 each), k_lim, delta_lim, DEG`` returns
+    ``[M (nq*nq), qdd (nq), Q (nq), joint moments (8)]``. It replaces the NumPy right-hand side
+    (:meth:`Reference.rhs_numpy`, ~1 ms a call) in the integration; a test checks the two agree.
+    """
+    d = derive(model)
+    if d.backend != "c":
+        return None
+    s, nq = d.sym, d.nq
+    a_f, b_f, a_e, b_e, l_f, l_e = (_sym_vec(n) for n in ("Af", "Bf", "Ae", "Be", "lf", "le"))
+    k, dl, deg = sp.symbols("klim dlim deg")
+    mj = [_sym_law(s["phi"][i], a_f[i], b_f[i], a_e[i], b_e[i], deg, law)
+          + _sym_limit(s["phi"][i], l_f[i], l_e[i], k, dl, limits) for i in range(N)]  # fmt: skip
+    f = [s["F"][c] - sum(float(d.jphi[i, c]) * mj[i] for i in range(N) if d.jphi[i, c] != 0.0)
+         for c in range(nq)]  # fmt: skip
+    groups = [("q", s["q"]), ("qd", s["qd"]), ("B", s["B"]), ("acc", s["acc"]), ("P", s["P"]),
+              ("L", a_f + b_f + a_e + b_e + l_f + l_e + [k, dl, deg])]  # fmt: skip
+    return _compile_c(groups, s["M"] + f + s["Q"] + mj, f"neckjax_ref_rhs_{model}_{law}_{limits}",
+                      epilogue=_GAUSS_C.format(n=nq, n1=nq + 1))  # fmt: skip
+
+
 # --------------------------------------------------------------------------------------------
 # inputs
 # --------------------------------------------------------------------------------------------
@@ -441,6 +536,9 @@ class Reference:
             self.P = np.concatenate([np.asarray(v, float) for v in self.P])
         self._phi_off = None
         self.nq = self.d.nq
+        p = params
+        self._L = np.concatenate([p.A_flex, p.B_flex, p.A_ext, p.B_ext, p.lim_flex, p.lim_ext,
+                                  [p.k_lim, p.delta_lim, DEG]]).astype(float)  # fmt: skip
 
     def q0(self):
         q = list(self.p.theta0) + (list(self.p.length) if self.model == "2dof" else [])
@@ -495,6 +593,23 @@ class Reference:
         return M, F - self.d.jphi.T @ self.joint_law(self.phi(q)), Q
 
     def rhs(self, t, y, inp: RefInput):
+        """dy/dt of y = (q, qd, dissipated, input work): the compiled right-hand side."""
+        rhs_c = compiled_rhs(self.model, self.law, self.limits)  # compiled at first use
+        if rhs_c is None:
+            return self.rhs_numpy(t, y, inp)
+        nq = self.nq
+        q, qd = y[:nq], y[nq : 2 * nq]
+        B = inp.rotation(t)
+        ax, az = inp.accel(t)
+        if self.gravity:
+            az += G0
+        out = rhs_c(q, qd, B, (ax, az), self.P, self._L)
+        o = nq * nq
+        qdd, Q, mj = out[o : o + nq], out[o + nq : o + 2 * nq], out[o + 2 * nq :]
+        return self._with_energy_rates(qd, qdd, Q, B, mj)
+
+    def rhs_numpy(self, t, y, inp: RefInput):
+        """The same dy/dt in NumPy (the derived M, F, Q plus :meth:`joint_law`, then a solve)."""
         nq = self.nq
         q, qd = y[:nq], y[nq : 2 * nq]
         B = inp.rotation(t)
@@ -503,14 +618,19 @@ class Reference:
             az += G0
         M, F, Q = self.forces(q, qd, B, (ax, az))
         qdd = np.linalg.solve(M, F)
-        # energy bookkeeping: dissipation rate 2R and input power (see module docstring)
+        mj = self.joint_law(self.phi(q)) if B[1] != 0.0 else None
+        return self._with_energy_rates(qd, qdd, Q, B, mj)
+
+    def _with_energy_rates(self, qd, qdd, Q, B, mj):
+        """(qd, qdd) plus the energy bookkeeping: dissipation rate 2R and input power (module
+        docstring); ``mj``: the joint law + stop moments, needed only with T1 rotation."""
         phid = self.d.jphi @ qd
         diss = float(self.p.c_rot @ phid**2)
         if self.model == "2dof":
             diss += float(self.p.c_axial @ qd[N:] ** 2)
         power = float(Q @ qd)
         if B[1] != 0.0:
-            m1 = self.joint_law(self.phi(q))[0] + self.p.c_rot[0] * phid[0]
+            m1 = mj[0] + self.p.c_rot[0] * phid[0]
             power += B[1] * (float(np.sum(Q[:N])) - m1)
         return np.concatenate([qd, qdd, [diss, power]])
 

@@ -9,8 +9,8 @@ tolerances below are set from the measured agreement.
 The sagittal load case is the built-in ``rear-32kmh`` half-sine (Δv 5 m/s in 100 ms), 0-200 ms (the
 primary excursion peaks at 105-120 ms), with the default smooth stops; the rotation case adds a
 smooth T1 extension history of 10 deg over 150 ms. The frontal-plane case is the built-in
-``lateral`` half-sine (10 g, 80 ms). The reference runs take 10-30 s each on a quiet machine, so all
-but one combination are marked ``slow``.
+``lateral`` half-sine (10 g, 80 ms). A reference run takes ~30 s on the 2-core machine (plus ~10 s
+to compile each combination's C right-hand side once), so every combination is marked ``slow``.
 """
 
 from __future__ import annotations
@@ -266,7 +266,7 @@ def test_vector_field_matches_reference(model, law):
         phi = ref.phi(q)
         beyond += int(np.any(phi > ref.p.lim_ext) or np.any(-phi > ref.p.lim_flex))
         y_ref = np.concatenate([q, qd, [0.0, 0.0]])
-        dy_ref = ref.rhs(t, y_ref, inp)
+        dy_ref = ref.rhs_numpy(t, y_ref, inp)  # the compiled one: test_compiled_rhs_equals_numpy
         if model == "1dof":
             y = np.concatenate([q - ref.p.theta0, qd, [0.0, 0.0]])
         else:
@@ -282,3 +282,29 @@ def test_vector_field_matches_reference(model, law):
         # dissipation rate and input power (the energy-bookkeeping states)
         np.testing.assert_allclose(dy[-2:], dy_ref[-2:], rtol=1e-9, atol=1e-9 * np.abs(dy_ref[-2:]).max())
     assert beyond >= 1  # the stops were exercised
+
+
+@pytest.mark.slow  # four C compilations of the derived equations (the slow checks use them)
+@pytest.mark.parametrize("model,law,limits", [("1dof", "camacho", "smooth"), ("1dof", "thesis", "stop"),
+                                              ("2dof", "thesis", "smooth"), ("1dof", "thesis", "none")])
+def test_compiled_rhs_equals_numpy(model, law, limits):
+    """The reference's compiled right-hand side (derived M, F, Q, the law and stops as sympy
+    Piecewise, an elimination in C), which the reference runs integrate, equals its NumPy one
+    (the same derived terms plus law_moment / limit_moment and numpy.linalg.solve) at random
+    states inside and beyond the limits, with T1 rotation."""
+    from reference_model import compiled_rhs
+
+    if compiled_rhs(model, law, limits) is None:
+        pytest.skip("no C compiler: the reference integrates the NumPy right-hand side itself")
+    ref = Reference(RefParams.from_neckjax(sagittal()), model=model, law=law, limits=limits)
+    inp = RefInput.from_pulse(_pulse(True))
+    rng = np.random.default_rng(5)
+    beyond = 0
+    for t in (0.02, 0.06, 0.11, 0.16):
+        q, qd = _random_state(ref, rng, spread_deg=9.0)
+        phi = ref.phi(q)
+        beyond += int(np.any(phi > ref.p.lim_ext) or np.any(-phi > ref.p.lim_flex))
+        y = np.concatenate([q, qd, [0.0, 0.0]])
+        a, b = ref.rhs(t, y, inp), ref.rhs_numpy(t, y, inp)
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+    assert beyond >= 1

@@ -9,8 +9,10 @@ at the end: a rerun computes what is missing.
 - :func:`run_serial`: every chunk in this process.
 - :func:`run_processes`: a :class:`concurrent.futures.ProcessPoolExecutor` of ``spawn`` processes
   (fresh interpreters: no ``fork`` of a process holding JAX's threads). Its initializer
-  (:func:`init_worker`) gives XLA one intra-op thread before JAX starts its backend in the worker (a
-  vmapped neck solve is many tiny kernels; the workers, one per usable CPU, are the parallelism),
+  (:func:`init_worker`) gives each worker one CPU of its own before JAX starts its backend there, so
+  XLA runs one intra-op thread (a vmapped neck solve is many tiny kernels; the workers, one per
+  usable CPU, are the parallelism; it also keeps jaxlib 0.10's batched-LAPACK deadlock out,
+  :mod:`neckjax.core.threads`),
   switches on the compilation cache this process uses, and builds the study's compiled runner once
   per worker. Chunks are handed out in descending index (with grouping: the most expensive first),
   at most one per worker at a time.
@@ -36,8 +38,6 @@ from neckjax.studies.population.schema import PopulationConfig, config_hash
 from neckjax.studies.population.writer import ChunkWriter
 
 DASK_HINT = "pip install 'neckjax[dask]'"
-#: XLA flags for a worker process: one intra-op thread
-WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 
 
 class Progress:
@@ -117,16 +117,23 @@ def run_serial(cfg, out_dir, members, chunks, todo, bar) -> int:
 _RUNNERS: dict[str, ChunkRunner] = {}
 
 
-def init_worker(cfg: PopulationConfig, compile_cache_dir: str | None) -> None:
-    """Initializer of a pool worker: single-threaded XLA (read when JAX starts its backend, at the
-    worker's first computation, which comes after this), the calling process's compilation cache
-    folder, and the study's runner. Ctrl-C is the parent's to handle (it stops the workers): a
-    worker ignores SIGINT, which a terminal sends to the whole process group, so that no worker
-    prints its own KeyboardInterrupt traceback or "Exception ignored in atexit callback"."""
+def init_worker(cfg: PopulationConfig, compile_cache_dir: str | None, slots=None) -> None:
+    """Initializer of a pool worker: one CPU of its own (the next of ``slots``, a shared counter;
+    set before JAX starts its backend at the worker's first computation, so XLA runs
+    single-threaded and clear of jaxlib 0.10's batched-LAPACK deadlock, neckjax.core.threads),
+    the calling process's compilation cache folder, and the study's runner. Ctrl-C is the
+    parent's to handle (it stops the workers): a worker ignores SIGINT, which a terminal sends to
+    the whole process group, so that no worker prints its own KeyboardInterrupt traceback or
+    "Exception ignored in atexit callback"."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
+    if slots is not None:
+        from neckjax.core.threads import pin_to_one_cpu
+
+        with slots.get_lock():
+            slot, slots.value = slots.value, slots.value + 1
+        pin_to_one_cpu(slot)
     if compile_cache_dir:
         from neckjax.core import compile_cache
 
@@ -212,9 +219,10 @@ def _pool_rounds(cfg, members, chunks, pending, breaks, errors, bar, n_workers, 
     from concurrent.futures.process import BrokenProcessPool
 
     computed = 0
+    slots = ctx.Value("i", 0)  # the workers' CPUs, one each in turn (init_worker)
     while pending:
         pool = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=init_worker,
-                                   initargs=(cfg, _compile_cache_dir()))  # fmt: skip
+                                   initargs=(cfg, _compile_cache_dir(), slots))  # fmt: skip
         running, broken = {}, False
         try:
             while pending or running:
