@@ -256,7 +256,7 @@ def frustum_speed() -> str:
 
 def population_throughput() -> str:
     """The 1000-occupant study on 2 worker processes (latest run in population.md)."""
-    t = table("population.md", heading="with the peak grid (2026-12-17)", columns=("run",))
+    t = table("population.md", heading="with one CPU per worker (2026-12-17, later)", columns=("run",))
     cols = ["run", "wall [s]", "sims/s end to end", "first chunk done", "last chunk done", "ok",
             "P(NIC > 15)"]
     idx = [t.column(c) for c in cols]
