@@ -25,6 +25,7 @@ import matplotlib
 matplotlib.use("Agg")
 
 _CI = os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+_ORIGIN = ("raw.githubusercontent.com", 443)
 
 
 def pytest_configure(config):
@@ -43,7 +44,6 @@ def pytest_configure(config):
 
     slot = int(worker["workerid"].lstrip("gw")) if worker else 0
     pin_to_one_cpu(slot)
-_ORIGIN = ("raw.githubusercontent.com", 443)
 
 
 def _data_source() -> str | None:

@@ -598,28 +598,25 @@ class Reference:
         if rhs_c is None:
             return self.rhs_numpy(t, y, inp)
         nq = self.nq
-        q, qd = y[:nq], y[nq : 2 * nq]
-        B = inp.rotation(t)
-        ax, az = inp.accel(t)
-        if self.gravity:
-            az += G0
-        out = rhs_c(q, qd, B, (ax, az), self.P, self._L)
+        q, qd, B, acc = self._point(t, y, inp)
+        out = rhs_c(q, qd, B, acc, self.P, self._L)
         o = nq * nq
         qdd, Q, mj = out[o : o + nq], out[o + nq : o + 2 * nq], out[o + 2 * nq :]
         return self._with_energy_rates(qd, qdd, Q, B, mj)
 
     def rhs_numpy(self, t, y, inp: RefInput):
         """The same dy/dt in NumPy (the derived M, F, Q plus :meth:`joint_law`, then a solve)."""
-        nq = self.nq
-        q, qd = y[:nq], y[nq : 2 * nq]
-        B = inp.rotation(t)
-        ax, az = inp.accel(t)
-        if self.gravity:
-            az += G0
-        M, F, Q = self.forces(q, qd, B, (ax, az))
+        q, qd, B, acc = self._point(t, y, inp)
+        M, F, Q = self.forces(q, qd, B, acc)
         qdd = np.linalg.solve(M, F)
         mj = self.joint_law(self.phi(q)) if B[1] != 0.0 else None
         return self._with_energy_rates(qd, qdd, Q, B, mj)
+
+    def _point(self, t, y, inp: RefInput):
+        """q, qd, the T1 rotation (beta, dbeta, ddbeta) and the field acceleration (ax, az [+ g0])."""
+        nq = self.nq
+        ax, az = inp.accel(t)
+        return y[:nq], y[nq : 2 * nq], inp.rotation(t), (ax, az + (G0 if self.gravity else 0.0))
 
     def _with_energy_rates(self, qd, qdd, Q, B, mj):
         """(qd, qdd) plus the energy bookkeeping: dissipation rate 2R and input power (module
