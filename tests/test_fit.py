@@ -145,10 +145,14 @@ def small_dynamic_problem():
     ts_fit, tg = make_targets(exp, {"head_x": 1.0, "head_rot": 1.0}, dt=0.005, window=(0.0, 0.11),
                               sd_floor=0.0)
     pm = ParameterMap(p0, [FreeParameter("A_ext"), FreeParameter("c_rot", prior_sd=1.0)])
-    prob = DynamicProblem(pm, [FitExperiment(exp, ts_fit, tg)], rtol=1e-8, atol=1e-10, loss="both",
-                          max_steps=6001, stepsize_controller=diffrax.ConstantStepSize(), dt0=2e-5,
+    return _small_problem(pm, [FitExperiment(exp, ts_fit, tg)], loss="both")
+
+
+def _small_problem(pmap, experiments, loss):
+    """The fixed-step 1-DOF problem of :func:`small_dynamic_problem` with another loss."""
+    return DynamicProblem(pmap, experiments, rtol=1e-8, atol=1e-10, loss=loss, max_steps=6001,
+                          stepsize_controller=diffrax.ConstantStepSize(), dt0=2e-5,
                           solver=diffrax.Tsit5())
-    return prob
 
 
 @pytest.mark.slow  # one forward-mode compile of a 110 ms fixed-step solve (~30-60 s on 2 cores)
@@ -157,7 +161,10 @@ def test_cold_dynamic_fit_compiles_the_solves_once(small_dynamic_problem):
     residual-and-Jacobian program (objective.TRACES), one compile of the solve under it."""
     from neckjax.fit import objective
 
-    prob = small_dynamic_problem
+    # LM is a least-squares method: the same data with the corridor loss alone (the fixture's
+    # "both" adds the soft rating, which Stepper rightly refuses for LM).
+    prob = _small_problem(small_dynamic_problem.pmap, small_dynamic_problem.experiments, "corridor")
+    assert prob.least_squares
     before = objective.TRACES["outputs_and_jacobian"]
     s = OptimizerSettings(method="lm", max_steps=3, rtol=1e-10, atol=1e-12)
     res = Stepper(prob, s).run(0, np.asarray(prob.pmap.z0()))
