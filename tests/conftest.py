@@ -172,3 +172,16 @@ def pytest_runtest_setup(item):
     if _BUDGET_S and time.monotonic() - _START > _BUDGET_S:
         pytest.skip(f"CI time budget NECKJAX_TEST_BUDGET_S={_BUDGET_S:.0f} s spent; this check "
                     "runs without the budget (python -m pytest -m 'slow or e2e')")
+
+
+# -- memory mappings of compiled programs -----------------------------------------------------
+# A test process compiles hundreds of programs and XLA:CPU keeps each kernel's code in a mapping
+# of its own: a long-lived pytest-xdist worker reached Linux's vm.max_map_count (65530) after
+# ~60 min of the slow tier and died (an abort inside serialize_executable, a segfault in a
+# jitted call), failing whichever test ran then (neckjax/core/mappings.py). Between tests, a
+# process past half the cap drops its compiled programs; results are unchanged, only the next
+# compile of each is paid again.
+def pytest_runtest_teardown(item, nextitem):
+    from neckjax.core.mappings import release_if_crowded
+
+    release_if_crowded(0.5)

@@ -22,7 +22,11 @@ def test_simulate_case_writes_outputs(tmp_path, capsys):
     assert x.min() < -0.05  # rear impact: head moves backward relative to T1
     s = json.loads((out / "summary.json").read_text())
     assert s["options"]["model"] == "1dof" and s["params"]["format"] == "neckjax.params/1"
-    assert s["peaks_primary_excursion"]["head_x_m"]["peak"] == pytest.approx(x.min(), rel=1e-6)
+    # the peaks come from the 20 us peak grid, the series from the 1 ms save times: the peak is at
+    # least as deep as the saved minimum, and near it (the curvature over half a save interval)
+    peak = s["peaks_primary_excursion"]["head_x_m"]["peak"]
+    assert s["options"]["peak_dt"] == pytest.approx(2e-5)
+    assert x.min() * (1 + 1e-3) <= peak <= x.min() + 1e-12
     for png in ["trajectory.png", "rotation.png", "joint_angles.png", "stick_figure.png"]:
         assert (out / png).stat().st_size > 5000
     assert not list(out.glob(".*.tmp"))
