@@ -275,6 +275,12 @@ def population_tolerance() -> str:
             + source_line("population.md"))
 
 
+def compiled_mappings() -> str:
+    """Memory mappings held after each compile, in one process (mappings.md)."""
+    t = table("mappings.md", columns=("step",))
+    return render(t.header, t.rows, ["l", "r", "r"]) + "\n" + source_line("mappings.md")
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
     "thesis-table": thesis_table,
     "thesis-agreement": thesis_agreement,
@@ -285,6 +291,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "frustum-speed": frustum_speed,
     "population-throughput": population_throughput,
     "population-tolerance": population_tolerance,
+    "compiled-mappings": compiled_mappings,
 }
 
 

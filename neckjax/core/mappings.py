@@ -1,14 +1,13 @@
 """Memory mappings held by compiled XLA:CPU programs, and releasing them before the kernel's cap.
 
 Why: XLA:CPU (jaxlib 0.10) keeps the machine code of every kernel of a compiled program in
-memory mappings of its own. One compiled solve holds about a thousand of them and a reverse-mode
-solve a few thousand (measured with ``/proc/self/maps``, rear case, Rodas5P: the 1-DOF forward
-solve +780, its gradient +2700, the 2-DOF gradient +3300). Linux caps the mappings of a process
+memory mappings of its own: about a thousand for one compiled solve, a few thousand for a
+reverse-mode solve (``benchmarks/results/mappings.md``). Linux caps the mappings of a process
 at ``vm.max_map_count`` (65530 by default), and when a compile or a serialization cannot map
 more, XLA aborts the process or it segfaults; nothing is raised. A process that compiles many
 distinct programs and keeps them (a long test run, a notebook kernel trying many models,
 solvers and tolerances) reaches the cap after a few dozen. ``jax.clear_caches()`` plus
-forgetting neckjax's in-memory executables frees them (7974 -> 2008 in the measurement above).
+forgetting neckjax's in-memory executables frees them.
 
 :func:`release_if_crowded` does that when the process holds more than a fraction of the cap;
 the test processes call it between tests (``tests/conftest.py``). ``docs/performance.md``
