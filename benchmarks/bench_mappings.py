@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 
 
-def measure() -> list[tuple[str, int, int, float]]:
-    """(step, mappings after it, added by it, compile+run seconds)."""
+def measure() -> list[tuple[str, int, int]]:
+    """(step, mappings after it, added by it)."""
     os.environ["NECKJAX_COMPILE_CACHE"] = "0"
     import diffrax
     import jax
@@ -33,14 +33,13 @@ def measure() -> list[tuple[str, int, int, float]]:
     p0 = nj.default_params(case.plane)
     adjoint = diffrax.RecursiveCheckpointAdjoint(checkpoints=4)
     rows, last = [], mappings.mapped_regions()
-    rows.append(("import neckjax", last, 0, 0.0))
+    rows.append(("import neckjax", last, 0))
 
     def step(name, fn):
         nonlocal last
-        t = time.perf_counter()
         jax.block_until_ready(fn())
         n = mappings.mapped_regions()
-        rows.append((name, n, n - last, time.perf_counter() - t))
+        rows.append((name, n, n - last))
         last = n
 
     for model in ("1dof", "2dof"):
@@ -70,7 +69,7 @@ def main(argv=None) -> int:
         f"vm.max_map_count = {mappings.map_limit()}. One process, persistent caches off.", "",
         "| step | mappings | added |", "|---|---:|---:|",
     ]
-    lines += [f"| {name} | {n} | {d:+d} |" for name, n, d, _ in rows]
+    lines += [f"| {name} | {n} | {d:+d} |" for name, n, d in rows]
     text = "\n".join(lines) + "\n"
     if args.out is None:
         print(text)
