@@ -4,7 +4,7 @@
 step from a few saved states, which is where adaptive solves went wrong: recomputed steps are not
 bit-identical to the forward ones (XLA compiles them inside another program), the step-size
 controller amplified that last-bit noise, and the pulled-back trajectory was not the one that ran
-(``neckjax.solvers.replay``). Each check compares reverse mode with forward mode (the exact
+(``neckjax.solvers.stored_steps``). Each check compares reverse mode with forward mode (the exact
 derivative of the same discrete map: agreement ~1e-12) and with central differences.
 
 Reverse mode is called eagerly (``jax.grad`` outside ``jit``), as users and the README call it:
@@ -21,7 +21,7 @@ import pytest
 import neckjax as nj
 from neckjax.metrics import injury
 from neckjax.solvers import Rodas4, Rodas5P
-from neckjax.solvers.replay import diffeqsolve_on_forward_grid, replay_controller
+from neckjax.solvers.stored_steps import diffeqsolve_on_forward_grid
 
 CASE = nj.builtin("rear-32kmh")
 P0 = nj.default_params(CASE.plane)
@@ -152,10 +152,10 @@ def test_reverse_mode_does_not_depend_on_max_steps_or_checkpoints():
 
 @pytest.mark.parametrize("solver", [Rodas5P(second_order=8), Rodas4(second_order=8)],
                          ids=["rodas5p", "rodas4"])
-def test_replayed_steps_reproduce_the_adaptive_solve_bit_for_bit(solver):
-    """The Rodas step is a pure function of (t0, t1, y0, args): solving again on the recorded
-    accepted step times (no step-size decisions, the same jump clipping) gives the adaptive
-    solution bit for bit."""
+def test_stored_steps_are_the_steps_that_ran(solver):
+    """The backward pass differentiates the stored steps: stepping again from each stored state
+    over its stored interval reproduces the next stored state (to round-off: another program), and
+    the dense output on those steps gives the saved outputs (``neckjax.solvers.stored_steps``)."""
     from neckjax.model.dynamics import HeadNeck, initial_state
     from neckjax.solvers.choice import make_controller
 
@@ -166,18 +166,54 @@ def test_replayed_steps_reproduce_the_adaptive_solve_bit_for_bit(solver):
     ctrl = make_controller("rodas5p", 1e-6, 1e-8, kinks)
 
     @jax.jit
-    def both():
-        (ys, result, stats), grid = diffeqsolve_on_forward_grid.fn_fwd(
-            None, (term, y0, ts), solver, 0.0, 0.1, 1e-5, stepsize_controller=ctrl,
-            adjoint=diffrax.RecursiveCheckpointAdjoint(), max_steps=4096, throw=False,
+    def run():
+        (ys, result, stats), (grid, ys_steps) = diffeqsolve_on_forward_grid.fn_fwd(
+            (False, False, False), (term, y0, ts), solver, 0.0, 0.1, 1e-5,
+            stepsize_controller=ctrl, adjoint=diffrax.RecursiveCheckpointAdjoint(),
+            max_steps=4096, throw=False,
         )  # fmt: skip
-        again = diffrax.diffeqsolve(
-            term, solver, 0.0, 0.1, None, y0, saveat=diffrax.SaveAt(ts=ts),
-            stepsize_controller=replay_controller(ctrl, grid), max_steps=4096, throw=False,
-        )  # fmt: skip
-        return ys, again.ys, stats["num_accepted_steps"], again.stats["num_steps"]
+        n = stats["num_accepted_steps"]
+        k = jnp.arange(grid.shape[0] - 1)
+        ok = k < n
+        a, b = jnp.where(ok, grid[:-1], 0.0), jnp.where(ok, grid[1:], 1e-6)
 
-    ys, ys_again, n_accepted, n_replayed = both()
-    assert int(n_accepted) > 50
-    assert int(n_replayed) == int(n_accepted)  # no rejected step on the replay
-    np.testing.assert_array_equal(np.asarray(ys_again), np.asarray(ys))
+        def one(a, b, y):
+            y1, _, dense, _, _ = solver.step(term, a, b, y, None, None, False)
+            return y1, dense["k"]
+
+        y_next, dense = jax.vmap(one)(a, b, jnp.where(ok[:, None], ys_steps[:-1], y0))
+        owner = jnp.clip(jnp.searchsorted(grid[1:], ts, side="left"), 0, n - 1)
+        interp = jax.vmap(lambda t, i: solver.interpolation_cls(
+            t0=grid[i], t1=grid[i + 1], y0=ys_steps[i], y1=ys_steps[i + 1], k=dense[i]
+        ).evaluate(t))(ts, owner)  # fmt: skip
+        return ys, interp, y_next, ys_steps[1:], ok, n, grid
+
+    ys, interp, y_next, stored, ok, n, grid = run()
+    ok = np.asarray(ok)
+    assert int(n) > 50 and np.all(np.isfinite(np.asarray(grid)[: int(n) + 1]))
+    assert np.all(np.isinf(np.asarray(grid)[int(n) + 1 :]))
+    scale = np.max(np.abs(np.asarray(stored)[ok]), axis=0) + 1e-12
+    step_err = np.max(np.abs(np.asarray(y_next)[ok] - np.asarray(stored)[ok]) / scale)
+    assert step_err < 1e-12, step_err
+    out_err = np.max(np.abs(np.asarray(interp) - np.asarray(ys)) / scale)
+    assert out_err < 1e-12, out_err
+
+
+def test_reverse_mode_with_respect_to_the_save_times_is_refused():
+    """The stored-step adjoint gives the save times no cotangent, so asking for one raises."""
+    from neckjax.model.dynamics import HeadNeck, initial_state
+    from neckjax.solvers.choice import make_controller
+
+    term, y0 = diffrax.ODETerm(HeadNeck(P0, CASE.pulse)), initial_state("1dof")
+    ctrl = make_controller("rodas5p", 1e-6, 1e-8, CASE.pulse.kinks[CASE.pulse.kinks > 0])
+
+    def last(t_end):
+        ys, _, _ = diffeqsolve_on_forward_grid(
+            (term, y0, jnp.linspace(0.0, t_end, 5)), Rodas5P(second_order=8), 0.0, 0.02, 1e-5,
+            stepsize_controller=ctrl, adjoint=diffrax.RecursiveCheckpointAdjoint(),
+            max_steps=4096, throw=False,
+        )  # fmt: skip
+        return ys[-1, 0]
+
+    with pytest.raises(NotImplementedError, match="save times"):
+        jax.grad(last)(0.02)

@@ -38,7 +38,7 @@ from neckjax.simulation.pulse import Pulse
 from neckjax.solvers.choice import (
     DEFAULT_SOLVER, Rodas, check_solver_name, make_controller, make_solver,
 )  # fmt: skip
-from neckjax.solvers.replay import diffeqsolve_on_forward_grid
+from neckjax.solvers.stored_steps import diffeqsolve_on_forward_grid
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
 
@@ -194,7 +194,7 @@ def _solve(
     field = HeadNeck(params, pulse, model=model, law=law, limits=limits, gravity=gravity,
                      muscles=muscles)
     if stepsize_controller is None:
-        # kinks at or before t0 are no jumps inside the solve (neckjax.solvers.replay)
+        # kinks at or before t0 are no jumps inside the solve (neckjax.solvers.stored_steps)
         kinks = jnp.where(pulse.kinks > t0, pulse.kinks, t0 - 1.0)
         stepsize_controller = make_controller(solver_name, rtol, atol, kinks)
     y0 = initial_state(model, muscles=muscles)
@@ -207,8 +207,8 @@ def _solve(
         where = jnp.argsort(order)  # position of each time of `merged` in the sorted grid
         ts_user, ts = ts, merged[order]
     if isinstance(adjoint, diffrax.RecursiveCheckpointAdjoint) and isinstance(solver, Rodas):
-        # reverse mode on the forward pass's own steps (neckjax.solvers.replay: recomputed
-        # adaptive steps are not bit-identical, and the drift made gradients wrong)
+        # reverse mode on the forward pass's stored steps (neckjax.solvers.stored_steps:
+        # recomputed adaptive steps are not bit-identical, and the drift made gradients wrong)
         ys, result, stats = diffeqsolve_on_forward_grid(
             (term, y0, ts), solver, t0, t1, dt0, stepsize_controller=stepsize_controller,
             adjoint=adjoint, max_steps=max_steps, throw=throw,
@@ -271,11 +271,11 @@ def simulate(
       (default ``"rodas5p"``: Rosenbrock Rodas5P, see :mod:`neckjax.solvers`; ``"kvaerno5"``: diffrax's
       ESDIRK, tuned) or a diffrax solver instance (``None`` = the config's); ``stepsize_controller``
       (default PID tuned for the named solver, with the pulse kinks as ``jump_ts``); ``adjoint`` (default
-      ``RecursiveCheckpointAdjoint``, which for the Rodas solvers differentiates on the forward
-      pass's recorded steps, :mod:`neckjax.solvers.replay`; pass ``diffrax.ForwardMode()`` for
-      forward-mode Jacobians),
-      ``max_steps`` (16384 covers 400 ms with smooth stops at rtol 1e-6; reverse-mode cost grows
-      with it, so fits set it to what their window needs).
+      ``RecursiveCheckpointAdjoint``, which for the Rodas solvers means reverse mode by the
+      discrete adjoint on the forward pass's stored steps, :mod:`neckjax.solvers.stored_steps`;
+      pass ``diffrax.ForwardMode()`` for forward-mode Jacobians),
+      ``max_steps`` (16384 covers 400 ms with smooth stops at rtol 1e-6; reverse mode stores
+      ``max_steps`` states, so fits set it to what their window needs).
     - ``muscles``: ``"none"`` (passive, the thesis model) or ``"reflex"`` (closed-loop active neck
       muscles with neural delay, :mod:`neckjax.model.muscles`; its gains are ``params`` leaves).
     - ``peak_dt`` [s]: largest spacing of the peak grid from which the criteria and peaks are
