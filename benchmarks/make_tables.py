@@ -281,6 +281,13 @@ def compiled_mappings() -> str:
     return render(t.header, t.rows, ["l", "r", "r"]) + "\n" + source_line("mappings.md")
 
 
+def gradient_cost() -> str:
+    """Trace, compile and run time of one reverse-mode gradient, three ways (gradient.md)."""
+    t = table("gradient.md", columns=("model",))
+    return (render(t.header, t.rows, ["l", "l", "r", "r", "r", "r"]) + "\n"
+            + source_line("gradient.md"))
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
     "thesis-table": thesis_table,
     "thesis-agreement": thesis_agreement,
@@ -292,6 +299,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "population-throughput": population_throughput,
     "population-tolerance": population_tolerance,
     "compiled-mappings": compiled_mappings,
+    "gradient-cost": gradient_cost,
 }
 
 
