@@ -150,8 +150,10 @@ def test_reverse_mode_does_not_depend_on_max_steps_or_checkpoints():
         assert abs(g(adjoint, ms) - ref) <= 1e-9 * abs(ref), (adjoint, ms)  # same grid: round-off
 
 
-@pytest.mark.parametrize("solver", [Rodas5P(second_order=8), Rodas4(second_order=8)],
-                         ids=["rodas5p", "rodas4"])
+@pytest.mark.parametrize("solver", [
+    Rodas5P(second_order=8),
+    pytest.param(Rodas4(second_order=8), marks=pytest.mark.slow),  # the fast tier's 10 min
+], ids=["rodas5p", "rodas4"])
 def test_stored_steps_are_the_steps_that_ran(solver):
     """The backward pass differentiates the stored steps: stepping again from each stored state
     over its stored interval reproduces the next stored state (to round-off: another program), and
