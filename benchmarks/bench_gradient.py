@@ -4,14 +4,16 @@ The loss touches what fits and criteria use (head x, head rotation, occipital mo
 rear-32kmh case, 0-100 ms, 51 save times, Rodas5P at rtol 1e-6 / atol 1e-8, for the 1-DOF and
 2-DOF models. Each way of taking the gradient is jitted, then timed in three parts: tracing
 (``jit(...).lower``), compiling (``.compile()``) and running (median of 5 calls). Persistent
-caches are off, so every program is compiled here.
+caches are off and the in-memory ones are dropped before each row, so every row traces and
+compiles its own program from nothing.
 
 - ``stored steps``: neckjax's reverse mode, the default (``neckjax.solvers.stored_steps``);
 - ``diffrax checkpointed``: ``diffrax.diffeqsolve`` of the same field and solver under
   ``RecursiveCheckpointAdjoint(checkpoints=4)``, which recomputes steps (what neckjax did before
   the fix; its gradients drift, ``docs/validation.md``);
 - ``forward mode``: ``jax.jacfwd`` over every parameter leaf (``diffrax.ForwardMode``), the exact
-  derivative of the same discrete map and the reference of the accuracy column.
+  derivative of the same discrete map and the reference of the accuracy column;
+- ``the solve alone``: the loss without a derivative, for scale.
 
     python benchmarks/bench_gradient.py --out benchmarks/results/gradient.md
 """
@@ -66,7 +68,14 @@ def _setup(model):
 
 
 def _time(fn, arg):
+    """(output, trace s, compile s, run s) of ``jax.jit(fn)(arg)``, from a cold start: every
+    compiled program and cached trace of the process is dropped first, so no row reuses another's
+    trace."""
     import jax
+
+    from neckjax.core.mappings import release_compiled
+
+    release_compiled()
 
     t = time.perf_counter()
     low = jax.jit(fn).lower(arg)
@@ -105,15 +114,17 @@ def measure():
         ref = got["forward mode"]
         for r in rows[-3:]:
             r.append(float(np.max(np.abs(got[r[1]] - ref)) / np.max(np.abs(ref))))
-        rows[-3].append(len(ref))
-    return rows
+        n_params = len(ref)
+        _, tl, tc, tr = _time(lambda p: loss_nj(p, None), p0)
+        rows.append([model, "the solve alone", tl, tc, tr, None])
+    return rows, n_params
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, default=None, help="results markdown (default: stdout)")
     args = ap.parse_args(argv)
-    rows = measure()
+    rows, n_params = measure()
     import jax
 
     lines = [
@@ -122,13 +133,13 @@ def main(argv=None) -> int:
         f"`python benchmarks/bench_gradient.py`; {platform.processor() or platform.machine()}, "
         f"{os.cpu_count()} CPUs, jax {jax.__version__}. rear-32kmh, 0-{T_END * 1e3:.0f} ms, "
         f"{N_SAVE} save times, Rodas5P, rtol {RTOL:g}, atol {ATOL:g}; one process, persistent "
-        f"caches off; run = median of 5. Error: max |g - g_forward| / max |g_forward| over the "
-        f"{rows[0][6]} parameter components.", "",
+        "caches off, in-memory caches dropped before each row; run = median of 5. Error: "
+        f"max |g - g_forward| / max |g_forward| over the {n_params} parameter components.", "",
         "| model | gradient | trace [s] | compile [s] | run [ms] | error vs forward mode |",
         "|---|---|---:|---:|---:|---:|",
     ]
-    lines += [f"| {m} | {n} | {tl:.1f} | {tc:.1f} | {tr * 1e3:.0f} | {e:.1e} |"
-              for m, n, tl, tc, tr, e, *_ in rows]  # fmt: skip
+    lines += [f"| {m} | {n} | {tl:.1f} | {tc:.1f} | {tr * 1e3:.0f} | "
+              + ("–" if e is None else f"{e:.1e}") + " |" for m, n, tl, tc, tr, e in rows]
     text = "\n".join(lines) + "\n"
     if args.out is None:
         print(text)

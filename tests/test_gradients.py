@@ -117,7 +117,7 @@ def test_reverse_mode_recomputing_steps_equals_forward_mode_other_solvers_and_mo
     _every_leaf_check(P0, **kw)
 
 
-@pytest.mark.slow  # ~130-200 s each on 2 cores; fails on the unfixed solver at rtol 1e-9 (IV-NIC 8 %)
+@pytest.mark.slow  # 70-160 s each on 2 workers; the unfixed solver failed at rtol 1e-9 (IV-NIC 8 %)
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9])
 def test_criterion_gradients_recomputing_steps_match_forward_mode_and_differences(rtol):
     """NIC, Nij, Nkm, IV-NIC w.r.t. log c_rot (the issue's case, on a shorter window)."""
