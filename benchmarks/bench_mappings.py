@@ -74,10 +74,9 @@ def main(argv=None) -> int:
     if args.out is None:
         print(text)
     else:
-        from neckjax.core.atomic import atomic_path
+        from neckjax.core.atomic import write_text
 
-        with atomic_path(args.out) as tmp:
-            tmp.write_text(text, encoding="utf-8")
+        write_text(args.out, text)
     return 0
 
 

@@ -104,9 +104,9 @@ def pull_back_steps(solver, term, grid, ys_steps, ts, grad_ys):
     ``ys_steps`` (S+1, n_y): y0 then the state after each step (module doc, steps 2 and 3).
     Returns ``(term_cotangent, y0_cotangent)``; the term's non-array leaves get ``None``.
     """
-    n_slots = grid.shape[0] - 1
-    n_steps = jnp.sum(jnp.isfinite(grid[1:])).astype(jnp.int32)
     ends = grid[1:]
+    n_slots = ends.shape[0]
+    n_steps = jnp.sum(jnp.isfinite(ends)).astype(jnp.int32)
     # the step holding each save time (t_k < τ ≤ t_{k+1}; τ = t0 falls in the first, at θ = 0)
     owner = jnp.clip(jnp.searchsorted(ends, ts, side="left"), 0, jnp.maximum(n_steps - 1, 0))
     t_a, t_b = grid[owner], grid[owner + 1]
@@ -147,7 +147,7 @@ def _backward(residuals, grad_out, perturbed, diff, solver, t0, t1, dt0, *, step
               adjoint, max_steps, throw):  # fmt: skip
     del perturbed, t0, t1, dt0, stepsize_controller, adjoint, max_steps, throw
     grid, ys_steps = residuals
-    term, y0, ts = diff
+    term, _, ts = diff
     grad_ys = grad_out[0]
     if grad_ys is None:
         return jax.tree_util.tree_map(lambda _: None, diff)
