@@ -288,6 +288,13 @@ def gradient_cost() -> str:
             + source_line("gradient.md"))
 
 
+def compile_options() -> str:
+    """Compile and run time under XLA:CPU's two loop emitters (compile_options.md)."""
+    t = table("compile_options.md", columns=("program",))
+    return (render(t.header, t.rows, ["l", "l", "r", "r", "r", "r"]) + "\n"
+            + source_line("compile_options.md"))
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
     "thesis-table": thesis_table,
     "thesis-agreement": thesis_agreement,
@@ -300,6 +307,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "population-tolerance": population_tolerance,
     "compiled-mappings": compiled_mappings,
     "gradient-cost": gradient_cost,
+    "compile-options": compile_options,
 }
 
 
