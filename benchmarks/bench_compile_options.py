@@ -1,9 +1,9 @@
 """Compile and run time under XLA:CPU's two loop emitters (docs/performance.md).
 
-The test suite compiles with ``--xla_cpu_use_fusion_emitters=false`` (XLA:CPU's classic
-emitters, ``tests/conftest.py``) instead of XLA's default MLIR fusion emitters, which neckjax
-leaves alone for its users. This measures what the option changes, on the same programs in one
-process:
+``--xla_cpu_use_fusion_emitters=false`` (or ``compiler_options={"xla_cpu_use_fusion_emitters":
+False}``) brings back XLA:CPU's classic loop emitters instead of the default MLIR fusion emitters.
+neckjax uses XLA's defaults; this measures what the option would change, on the same programs in
+one process:
 
 - ``1dof solve`` and ``2dof solve``: rear-32kmh, 0-300 ms, 301 save times, Rodas5P at rtol 1e-6 /
   atol 1e-8 (the headline solve of ``bench_simulate.py``);
@@ -30,7 +30,7 @@ from pathlib import Path
 
 RTOL, ATOL = 1e-6, 1e-8
 WAYS = (("XLA defaults", {"xla_cpu_use_fusion_emitters": True}),
-        ("classic emitters (tests)", {"xla_cpu_use_fusion_emitters": False}))
+        ("classic emitters", {"xla_cpu_use_fusion_emitters": False}))
 
 
 def _programs():

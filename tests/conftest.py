@@ -16,43 +16,7 @@ _DEFAULT_MIRROR = os.path.join(os.path.dirname(__file__), "..", "..", "shared", 
 if "NECKJAX_DATA_MIRROR" not in os.environ and os.path.isdir(_DEFAULT_MIRROR):
     os.environ["NECKJAX_DATA_MIRROR"] = _DEFAULT_MIRROR
 
-
-# -- compile time -----------------------------------------------------------------------------
-# Most of the suite's time is XLA compiling (2026-12-18, 2 cores: ~70 % of the fast tier, ~55 %
-# of the slow one, ~80 % of the gradient checks). The test processes, and the CLI and notebook
-# processes they start, compile with XLA:CPU's classic loop emitters, which compile a gradient in
-# ~30-50 % less time (benchmarks/results/compile_options.md). neckjax itself leaves XLA's defaults
-# alone: the classic emitters run the 2-DOF solve ~1.5x slower. The results agree with XLA's
-# defaults to solver tolerance: tests/test_xla_options.py compiles the same solves both ways
-# (per-executable options override XLA_FLAGS) and compares. A jaxlib that does not know the flag
-# (XLA aborts on an unknown flag) is probed in a child process first and then left alone;
-# NECKJAX_TEST_XLA_DEFAULTS=1 also leaves XLA_FLAGS alone. pytest-xdist workers inherit the
-# controller's environment, so the probe runs once.
-CLASSIC_EMITTERS_FLAG = "--xla_cpu_use_fusion_emitters=false"
-
-
-def _compile_with_classic_emitters() -> None:
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" in flags or os.environ.get(
-            "NECKJAX_TEST_XLA_DEFAULTS", "").strip() not in ("", "0"):
-        return
-    import subprocess
-    import sys
-
-    new = (flags + " " + CLASSIC_EMITTERS_FLAG).strip()
-    probe = [sys.executable, "-c", "import jax; jax.jit(lambda x: x + 1)(1.0)"]
-    try:
-        ok = subprocess.run(probe, env=dict(os.environ, XLA_FLAGS=new, JAX_PLATFORMS="cpu"),
-                            capture_output=True, timeout=300).returncode == 0
-    except (OSError, subprocess.SubprocessError):
-        ok = False
-    if ok:
-        os.environ["XLA_FLAGS"] = new
-
-
-_compile_with_classic_emitters()
-
-import jax  # noqa: E402  (after XLA_FLAGS: XLA reads it when the backend starts)
+import jax
 
 jax.config.update("jax_enable_x64", True)
 
@@ -128,12 +92,11 @@ if _SOURCE is None and not _CI:
 
 
 def pytest_report_header(config):
-    xla = "XLA_FLAGS: " + (os.environ.get("XLA_FLAGS", "") or "(none: XLA's defaults)")
     if _SOURCE is not None:
-        return [f"neckjax data: {_SOURCE}", xla]
+        return f"neckjax data: {_SOURCE}"
     if _CI:
-        return ["neckjax data: NONE REACHABLE and CI is set: data tests will FAIL", xla]
-    return ["neckjax data: none reachable: data tests are skipped (" + SKIP_REASON + ")", xla]
+        return "neckjax data: NONE REACHABLE and CI is set: data tests will FAIL"
+    return "neckjax data: none reachable: data tests are skipped (" + SKIP_REASON + ")"
 
 
 @pytest.hookimpl(hookwrapper=True)
