@@ -24,9 +24,12 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import time_jit, write_results  # noqa: E402  (benchmarks/)
 
 RTOL, ATOL = 1e-6, 1e-8
 WAYS = (("XLA defaults", {"xla_cpu_use_fusion_emitters": True}),
@@ -62,26 +65,6 @@ def _programs():
                 ("2dof gradient", jax.grad(loss("2dof")))]
 
 
-def _time(fn, arg, options):
-    import jax
-
-    from neckjax.core.mappings import release_compiled
-
-    release_compiled()
-    t = time.perf_counter()
-    low = jax.jit(fn, compiler_options=options).lower(arg)
-    t_lower = time.perf_counter() - t
-    t = time.perf_counter()
-    comp = low.compile()
-    t_compile = time.perf_counter() - t
-    out = jax.block_until_ready(comp(arg))
-    runs = []
-    for _ in range(5):
-        t = time.perf_counter()
-        jax.block_until_ready(comp(arg))
-        runs.append(time.perf_counter() - t)
-    return out, t_lower, t_compile, statistics.median(runs)
-
 
 def measure():
     os.environ["NECKJAX_COMPILE_CACHE"] = "0"
@@ -93,7 +76,7 @@ def measure():
     for name, fn in programs:
         ref = None
         for way, options in WAYS:
-            out, tl, tc, tr = _time(fn, p0, options)
+            out, tl, tc, tr = time_jit(fn, p0, options)
             v = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(out)])
             diff = None if ref is None else float(np.max(np.abs(v - ref)) / np.max(np.abs(ref)))
             ref = v if ref is None else ref
@@ -123,12 +106,7 @@ def main(argv=None) -> int:
     lines += [f"| {n} | {w} | {tl:.1f} | {tc:.1f} | {tr * 1e3:.0f} | "
               + ("–" if d is None else f"{d:.1e}") + " |" for n, w, tl, tc, tr, d in rows]
     text = "\n".join(lines) + "\n"
-    if args.out is None:
-        print(text)
-    else:
-        from neckjax.core.atomic import write_text
-
-        write_text(args.out, text)
+    write_results(text, args.out)
     return 0
 
 

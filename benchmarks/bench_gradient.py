@@ -23,9 +23,12 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
+import sys
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import time_jit, write_results  # noqa: E402  (benchmarks/)
 
 T_END, N_SAVE, RTOL, ATOL = 0.1, 51, 1e-6, 1e-8
 
@@ -67,30 +70,6 @@ def _setup(model):
     return p0, loss_neckjax, loss_diffrax
 
 
-def _time(fn, arg):
-    """(output, trace s, compile s, run s) of ``jax.jit(fn)(arg)``, from a cold start: every
-    compiled program and cached trace of the process is dropped first, so no row reuses another's
-    trace."""
-    import jax
-
-    from neckjax.core.mappings import release_compiled
-
-    release_compiled()
-
-    t = time.perf_counter()
-    low = jax.jit(fn).lower(arg)
-    t_lower = time.perf_counter() - t
-    t = time.perf_counter()
-    comp = low.compile()
-    t_compile = time.perf_counter() - t
-    out = jax.block_until_ready(comp(arg))
-    runs = []
-    for _ in range(5):
-        t = time.perf_counter()
-        jax.block_until_ready(comp(arg))
-        runs.append(time.perf_counter() - t)
-    return out, t_lower, t_compile, statistics.median(runs)
-
 
 def measure():
     os.environ["NECKJAX_COMPILE_CACHE"] = "0"
@@ -108,14 +87,14 @@ def measure():
         ]
         got = {}
         for name, fn in ways:
-            g, tl, tc, tr = _time(fn, p0)
+            g, tl, tc, tr = time_jit(fn, p0)
             got[name] = np.concatenate([np.ravel(x) for x in jax.tree_util.tree_leaves(g)])
             rows.append([model, name, tl, tc, tr])
         ref = got["forward mode"]
         for r in rows[-3:]:
             r.append(float(np.max(np.abs(got[r[1]] - ref)) / np.max(np.abs(ref))))
         n_params = len(ref)
-        _, tl, tc, tr = _time(lambda p: loss_nj(p, None), p0)
+        _, tl, tc, tr = time_jit(lambda p: loss_nj(p, None), p0)
         rows.append([model, "the solve alone", tl, tc, tr, None])
     return rows, n_params
 
@@ -141,12 +120,7 @@ def main(argv=None) -> int:
     lines += [f"| {m} | {n} | {tl:.1f} | {tc:.1f} | {tr * 1e3:.0f} | "
               + ("–" if e is None else f"{e:.1e}") + " |" for m, n, tl, tc, tr, e in rows]
     text = "\n".join(lines) + "\n"
-    if args.out is None:
-        print(text)
-    else:
-        from neckjax.core.atomic import write_text
-
-        write_text(args.out, text)
+    write_results(text, args.out)
     return 0
 
 

@@ -18,6 +18,9 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_results  # noqa: E402  (benchmarks/)
+
 
 def measure() -> list[tuple[str, int, int]]:
     """(step, mappings after it, added by it)."""
@@ -71,12 +74,7 @@ def main(argv=None) -> int:
     ]
     lines += [f"| {name} | {n} | {d:+d} |" for name, n, d in rows]
     text = "\n".join(lines) + "\n"
-    if args.out is None:
-        print(text)
-    else:
-        from neckjax.core.atomic import write_text
-
-        write_text(args.out, text)
+    write_results(text, args.out)
     return 0
 
 

@@ -1,0 +1,42 @@
+"""Helpers the benchmarks share: timing one jitted program from a cold start, and writing a
+results file."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from pathlib import Path
+
+
+def time_jit(fn, arg, compiler_options: dict | None = None):
+    """(output, trace s, compile s, run s) of ``jax.jit(fn, compiler_options=...)(arg)``, from a
+    cold start: every compiled program and cached trace of the process is dropped first, so no
+    row reuses another's trace. Run = median of 5 calls after a first one."""
+    import jax
+
+    from neckjax.core.mappings import release_compiled
+
+    release_compiled()
+    t = time.perf_counter()
+    low = jax.jit(fn, compiler_options=compiler_options).lower(arg)
+    t_lower = time.perf_counter() - t
+    t = time.perf_counter()
+    comp = low.compile()
+    t_compile = time.perf_counter() - t
+    out = jax.block_until_ready(comp(arg))
+    runs = []
+    for _ in range(5):
+        t = time.perf_counter()
+        jax.block_until_ready(comp(arg))
+        runs.append(time.perf_counter() - t)
+    return out, t_lower, t_compile, statistics.median(runs)
+
+
+def write_results(text: str, out: Path | None) -> None:
+    """``text`` to stdout (``out`` None) or atomically to the file ``out``."""
+    if out is None:
+        print(text)
+    else:
+        from neckjax.core.atomic import write_text
+
+        write_text(out, text)
