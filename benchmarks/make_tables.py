@@ -255,14 +255,18 @@ def frustum_speed() -> str:
 
 
 def population_throughput() -> str:
-    """The 1000-occupant study on 2 worker processes (latest run in population.md)."""
-    t = table("population.md", heading="with one CPU per worker (2026-12-17, later)", columns=("run",))
-    cols = ["run", "wall [s]", "sims/s end to end", "first chunk done", "last chunk done", "ok",
-            "P(NIC > 15)"]
-    idx = [t.column(c) for c in cols]
-    rows = [tuple(r[i] for i in idx) for r in t.rows]
-    return (render(cols, rows, ["l", "r", "r", "r", "r", "r", "r"]) + "\n"
-            + source_line("population.md"))
+    """The 1000-occupant study, the shipped command cold and warm (peak_windows.md)."""
+    t = table("peak_windows.md", heading="End to end", columns=("run",))
+    return render(t.header, t.rows, ["l"] + ["r"] * (len(t.header) - 1)) + "\n" + source_line(
+        "peak_windows.md")
+
+
+def peak_windows() -> str:
+    """Chunk time and agreement, loads around their peaks against the whole grid (peak_windows.md)."""
+    a = table("peak_windows.md", heading="Chunk time", columns=("chunk",))
+    b = table("peak_windows.md", heading="Agreement", columns=("criterion",))
+    return (render(a.header, a.rows, ["l"] + ["r"] * (len(a.header) - 1)) + "\n"
+            + render(b.header, b.rows, ["l", "r", "r"]) + "\n" + source_line("peak_windows.md"))
 
 
 def population_tolerance() -> str:
@@ -316,6 +320,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "gradient-cost": gradient_cost,
     "compile-options": compile_options,
     "loop-kernels": loop_kernels,
+    "peak-windows": peak_windows,
 }
 
 

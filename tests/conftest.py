@@ -153,7 +153,7 @@ def pytest_collection_modifyitems(config, items):
 _PRIORITY = {name: i for i, name in enumerate([
     "test_gradients.py", "test_run_config.py", "test_reference.py", "test_thesis_tables.py",
     "test_dynamics.py", "test_solvers.py", "test_muscles.py", "test_injury.py",
-    "test_peak_grid.py", "test_population.py", "test_fit.py", "test_mixed.py",
+    "test_peak_grid.py", "test_peak_windows.py", "test_population.py", "test_fit.py", "test_mixed.py",
     "test_design.py", "test_sensitivity.py", "test_fit_resume.py",
 ])}
 

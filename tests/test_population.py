@@ -205,6 +205,28 @@ def test_foreign_run_directory_is_refused(full_run):
     assert pop.config_hash(other) != pop.config_hash(cfg)
 
 
+def test_run_directory_of_another_program_is_refused(tmp_path, monkeypatch):
+    """The loop-kernel mode and the criteria method are recorded in config.json: a resume under
+    another (or from a record without one) is refused, naming the file and the way out."""
+    from neckjax.studies.population import batch
+
+    cfg = pop.validate_config(TINY)
+    pop.prepare_run_dir(cfg, tmp_path)
+    record = json.loads((tmp_path / "config.json").read_text())
+    assert record["program"] == batch.program_record(cfg)
+    pop.prepare_run_dir(cfg, tmp_path)  # the same program resumes
+    other = {**record["program"], "loop_kernel": not record["program"]["loop_kernel"]}
+    monkeypatch.setattr(batch, "program_record", lambda c: other)
+    with pytest.raises(ValueError, match=r"config\.json: its chunks were computed by another "
+                                         r"program.*NECKJAX_LOOP_KERNELS"):
+        pop.prepare_run_dir(cfg, tmp_path)
+    monkeypatch.undo()
+    del record["program"]  # a directory written before the record existed
+    (tmp_path / "config.json").write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="not recorded: an older neckjax"):
+        pop.prepare_run_dir(cfg, tmp_path)
+
+
 @pytest.mark.e2e
 @pytest.mark.slow  # CI's second tier: the fast tier stays under 10 min on 2 cores
 def test_process_pool_records_a_failed_chunk_and_writes_the_others(full_run, tmp_path):

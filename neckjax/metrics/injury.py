@@ -49,114 +49,22 @@ References:
 from __future__ import annotations
 
 import functools
-import math
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import logsumexp
 
+from neckjax.metrics.thresholds import (  # noqa: F401  (re-exported: injury.NIJ_THESIS, ...)
+    IV_NIC_DEFAULT_SET, IV_NIC_RANGE_EXT, IV_NIC_RANGE_FLEX, IV_NIC_RANGES, NIJ_HYBRID_III_50M,
+    NIJ_INTERCEPTS, NIJ_NAMES, NIJ_THESIS, NKM_NAMES, NKM_SCHMITT_2002, NijIntercepts,
+    check_intercepts, iv_nic_ranges,
+)  # fmt: skip
+
 NIC_THRESHOLD = 15.0  # [m^2/s^2] Boström et al. (1996)
 NIJ_THRESHOLD = 1.0
 NKM_THRESHOLD = 1.0
 OC_ROW = 7  # row of ``Response.points`` at the occipital condyles (C0-C1 IAR), used for C1
-
-_DEG = math.pi / 180.0
-
-
-class NijIntercepts(NamedTuple):
-    """Critical intercepts (positive magnitudes) of an Nij-type criterion [N, N, N·m, N·m]."""
-
-    tension: float  # [N]  Fz > 0   (Nkm: anterior shear, Fx > 0)
-    compression: float  # [N]  Fz < 0   (Nkm: posterior shear, Fx < 0)
-    flexion: float  # [N m] My > 0
-    extension: float  # [N m] My < 0
-
-
-def _data_rows(name: str) -> list[dict[str, str]]:
-    """Rows of the shipped table ``data/<name>`` (CSV, ``#`` lines are its citations)."""
-    import csv
-
-    from neckjax.core.resources import shipped_dir
-
-    d = shipped_dir("data")
-    path = None if d is None else d / name
-    if path is None or not path.is_file():
-        raise FileNotFoundError(f"data/{name} not found (an installation without neckjax/_data?)")
-    lines = path.read_text(encoding="utf-8").splitlines()
-    return list(csv.DictReader(ln for ln in lines if not ln.startswith("#")))
-
-
-def _intercept_table() -> dict[str, NijIntercepts]:
-    """``data/nij_intercepts.csv`` (with citations; ``neckjax/_data`` in a wheel)."""
-    return {r["name"]: NijIntercepts(float(r["tension_N"]), float(r["compression_N"]),
-                                     float(r["flexion_Nm"]), float(r["extension_Nm"]))
-            for r in _data_rows("nij_intercepts.csv")}
-
-
-_TABLE = _intercept_table()
-#: Intercepts used in the thesis (§6, after Eppinger et al. 1999): 4500 N, 310 / 125 N·m.
-NIJ_THESIS = _TABLE["thesis"]
-#: Hybrid III 50th percentile male, in-position, FMVSS No. 208 S6.6 (49 CFR 571.208, 2000 rule).
-NIJ_HYBRID_III_50M = _TABLE["hybrid3-50m"]
-#: Nkm intercepts, Schmitt et al. (2002): shear ±845 N, flexion 88.1 N·m, extension 47.5 N·m.
-NKM_SCHMITT_2002 = _TABLE["nkm-schmitt2002"]
-
-NIJ_INTERCEPTS = {"thesis": NIJ_THESIS, "hybrid3-50m": NIJ_HYBRID_III_50M}
-
-#: Nij combinations in the order of :func:`quadrants`: (axial sign, moment sign).
-NIJ_NAMES = ("NTE", "NTF", "NCE", "NCF")
-#: Nkm combinations: flexion/extension x anterior/posterior shear.
-NKM_NAMES = ("NEA", "NFA", "NEP", "NFP")
-
-
-def _range_table() -> dict[tuple[str, str], tuple[tuple[float, ...], tuple[float, ...]]]:
-    """``data/iv_nic_ranges.csv`` -> {(set, plane): (neg, pos)} [rad], joint order C7-T1 ... C0-C1.
-
-    ``neg`` bounds phi < 0 (flexion), ``pos`` phi > 0 (extension). Frontal sets are made symmetric
-    (the frontal model bends either way with the same law): both get the mean of the two sides.
-    """
-    from neckjax.model.params import JOINT_NAMES
-
-    got: dict[tuple[str, str], dict[str, tuple[float, float]]] = {}
-    for r in _data_rows("iv_nic_ranges.csv"):
-        got.setdefault((r["set"], r["plane"]), {})[r["level"]] = (float(r["neg_deg"]),
-                                                                   float(r["pos_deg"]))
-    out = {}
-    for key, levels in got.items():
-        if set(levels) != set(JOINT_NAMES):
-            raise ValueError(f"{path}: set {key[0]!r} ({key[1]}) lacks levels "
-                             f"{sorted(set(JOINT_NAMES) - set(levels))}")
-        neg = [levels[j][0] * _DEG for j in JOINT_NAMES]
-        pos = [levels[j][1] * _DEG for j in JOINT_NAMES]
-        if key[1] == "frontal":
-            neg = pos = [0.5 * (a + b) for a, b in zip(neg, pos)]
-        out[key] = (tuple(neg), tuple(pos))
-    return out
-
-
-#: IV-NIC physiological ranges [rad], {(set, plane): (flexion / phi < 0, extension / phi > 0)},
-#: joint order C7-T1 ... C0-C1 (``data/iv_nic_ranges.csv``, with citations).
-IV_NIC_RANGES = _range_table()
-#: the set IV-NIC uses by default in each plane
-IV_NIC_DEFAULT_SET = {"sagittal": "panjabi2001-1Nm", "frontal": "thesis-4.4"}
-#: sagittal default [rad]: Panjabi et al. (2001) at 1.0 N·m (C7-T1 = C6-C7)
-IV_NIC_RANGE_FLEX, IV_NIC_RANGE_EXT = IV_NIC_RANGES[("panjabi2001-1Nm", "sagittal")]
-
-
-def iv_nic_ranges(plane: str = "sagittal", name: str | None = None):
-    """(flexion, extension) physiological ranges [rad], (8,) each, C7-T1 ... C0-C1, of the set
-    ``name`` (default :data:`IV_NIC_DEFAULT_SET` of ``plane``)."""
-    if plane not in IV_NIC_DEFAULT_SET:
-        raise ValueError(f"plane must be 'sagittal' or 'frontal', got {plane!r}")
-    key = (IV_NIC_DEFAULT_SET[plane] if name is None else name, plane)
-    if key not in IV_NIC_RANGES:
-        known = sorted(n for n, pl in IV_NIC_RANGES if pl == plane)
-        raise ValueError(f"unknown IV-NIC range set {key[0]!r} for the {plane} plane; expected "
-                         f"one of {known} (data/iv_nic_ranges.csv)")
-    return IV_NIC_RANGES[key]
-
 
 # ---- maxima ---------------------------------------------------------------------------------
 def smooth_max(x, *, temperature: float | None = None, where=None, axis: int = -1):
@@ -216,7 +124,8 @@ def peak_source(response):
     return response, bool(getattr(response, "dense_grid", False))
 
 
-def _window_mask(t, window):
+def window_mask(t, window):
+    """True at the times ``t`` [s] inside ``window`` = (start, end) [s], everywhere for None."""
     if window is None:
         return jnp.ones(jnp.shape(t), dtype=bool)
     lo, hi = window
@@ -252,7 +161,7 @@ def nic(response, *, window=(0.0, 0.150), direction: str = "rear", temperature: 
     """
     response, refine = peak_source(response)
     a_rel, v_rel = nic_relative(response, direction=direction)
-    mask = _window_mask(response.t, window)
+    mask = window_mask(response.t, window)
     series = nic_series(a_rel, v_rel)
     peak = peak_max(series, temperature=temperature, where=mask, refine=refine)
     if refine and temperature is None and window is not None:  # a peak at the window's edge
@@ -285,27 +194,12 @@ def normalised_load(force, moment, intercepts: NijIntercepts):
     return jnp.abs(force) / f_int + jnp.abs(moment) / m_int
 
 
-def _check_intercepts(intercepts) -> NijIntercepts:
-    if isinstance(intercepts, str):
-        try:
-            return NIJ_INTERCEPTS[intercepts]
-        except KeyError:
-            raise ValueError(
-                f"unknown intercept set {intercepts!r}; expected one of {sorted(NIJ_INTERCEPTS)}"
-            ) from None
-    intercepts = NijIntercepts(*intercepts)
-    for name, v in intercepts._asdict().items():
-        if not float(v) > 0:
-            raise ValueError(f"intercept '{name}' must be > 0, got {v}")
-    return intercepts
-
-
 def _combined(response, fields, intercepts, names, window, temperature):
     response, refine = peak_source(response)
     force, moment = (getattr(response, f) for f in fields)
-    intercepts = _check_intercepts(intercepts)
+    intercepts = check_intercepts(intercepts)
     value = normalised_load(force, moment, intercepts)
-    inside = _window_mask(response.t, window)
+    inside = window_mask(response.t, window)
     member = quadrants(force, moment) & inside[..., None]
     edge = _quadrant_edges(force, moment, inside, intercepts) if refine and temperature is None \
         else None  # fmt: skip
@@ -329,6 +223,14 @@ def _quadrant_edges(force, moment, inside, intercepts: NijIntercepts):
     """Largest value of each combination (order of :func:`quadrants`) where the linear interpolant
     between two selected samples crosses into or out of it (F = 0 or M = 0): a peak on a quadrant
     boundary, which the samples on one side only approach to O(h). -inf where none."""
+    return [jnp.max(v, axis=-1, initial=-jnp.inf)
+            for v in quadrant_edge_values(force, moment, inside, intercepts)]
+
+
+def quadrant_edge_values(force, moment, inside, intercepts: NijIntercepts):
+    """Per pair of neighbouring samples (n_t - 1 along the last axis), the value of each
+    combination (order of :func:`quadrants`) where their linear interpolant crosses F = 0 or
+    M = 0 into or out of it; -inf where it does not (:func:`_quadrant_edges` takes the maxima)."""
     f0, f1, m0, m1 = force[..., :-1], force[..., 1:], moment[..., :-1], moment[..., 1:]
     pair = inside[..., :-1] & inside[..., 1:]
     ninf = jnp.full(f0.shape, -jnp.inf)
@@ -348,7 +250,7 @@ def _quadrant_edges(force, moment, inside, intercepts: NijIntercepts):
     for pos_f, pos_m in ((True, False), (True, True), (False, False), (False, True)):
         a = jnp.where((mb >= 0.0) == pos_m, on_f, ninf)
         b = jnp.where((fb >= 0.0) == pos_f, on_m, ninf)
-        out.append(jnp.max(jnp.maximum(a, b), axis=-1, initial=-jnp.inf))
+        out.append(jnp.maximum(a, b))
     return out
 
 
@@ -382,23 +284,38 @@ def nkm(response, *, intercepts: NijIntercepts = NKM_SCHMITT_2002, window=None,
 
 
 # ---- IV-NIC and the fraction of the rotational limits -------------------------------------------
-def _angle_ratio(response, neg, pos, window, temperature, what: str) -> dict:
-    """Peak phi / pos (phi > 0) and -phi / neg (phi < 0) per joint, (8,) magnitudes [rad]."""
+def _angle_ratio(response, neg, pos, window, temperature, what: str, peaks=None) -> dict:
+    """Peak phi / pos (phi > 0) and -phi / neg (phi < 0) per joint, (8,) magnitudes [rad].
+    ``peaks``: :func:`_phi_peaks` of the response, when already taken (exact maxima only)."""
     rf, re = jnp.asarray(neg, float), jnp.asarray(pos, float)
     if rf.shape[-1:] != (8,) or re.shape[-1:] != (8,):
         raise ValueError(f"{what} tables must have shape (8,), got {rf.shape} and {re.shape}")
     if not isinstance(rf, jax.core.Tracer) and not isinstance(re, jax.core.Tracer):
         if not (np.all(np.asarray(rf) > 0) and np.all(np.asarray(re) > 0)):
             raise ValueError(f"{what} must be > 0 rad")
-    response, refine = peak_source(response)
-    phi = response.phi  # (..., n_t, 8), + extension
-    mask = _window_mask(response.t, window)[..., :, None]
-    rf, re = rf[..., None, :], re[..., None, :]
-    ext = peak_max(phi / re, temperature=temperature, where=mask, axis=-2, refine=refine)
-    flex = peak_max(-phi / rf, temperature=temperature, where=mask, axis=-2, refine=refine)
+    if temperature is None:  # the ranges are positive constants: peak(phi / r) = peak(phi) / r
+        hi, lo = _phi_peaks(response, window) if peaks is None else peaks
+        ext, flex = hi / re, lo / rf
+    else:
+        response, refine = peak_source(response)
+        phi = response.phi  # (..., n_t, 8), + extension
+        mask = window_mask(response.t, window)[..., :, None]
+        rf, re = rf[..., None, :], re[..., None, :]
+        ext = peak_max(phi / re, temperature=temperature, where=mask, axis=-2, refine=refine)
+        flex = peak_max(-phi / rf, temperature=temperature, where=mask, axis=-2, refine=refine)
     ext, flex = jnp.maximum(ext, 0.0), jnp.maximum(flex, 0.0)
     level = jnp.maximum(ext, flex)
     return {"flexion": flex, "extension": ext, "level": level, "max": jnp.max(level, axis=-1)}
+
+
+def _phi_peaks(response, window=None):
+    """(largest phi, largest -phi) per joint (..., 8) [rad] over ``window``, refined on a peak grid."""
+    response, refine = peak_source(response)
+    phi = response.phi  # (..., n_t, 8), + extension
+    mask = window_mask(response.t, window)[..., :, None]
+    both = jnp.concatenate([phi, -phi], axis=-1)  # one reduction for both signs
+    top = peak_max(both, where=mask, axis=-2, refine=refine)
+    return top[..., :8], top[..., 8:]
 
 
 def iv_nic(response, *, range_flex=None, range_ext=None, plane: str = "sagittal",
@@ -437,10 +354,22 @@ def criteria(response, *, params=None, nij_intercepts: NijIntercepts | str = NIJ
     ranges of ``params.plane`` and the dict also has the diagnostic ``LIMFRAC`` (largest fraction
     of the rotational limits ``params.lim_flex/lim_ext`` reached) and ``LIMFRAC_<joint>``; without
     it, sagittal ranges and no LIMFRAC. Vmappable over a batch of responses (and params).
+    The union of :func:`load_criteria` and :func:`angle_criteria`.
     """
-    from neckjax.model.params import JOINT_NAMES
-
     src, _ = peak_source(response)  # evaluated once, shared by every criterion below
+    out = load_criteria(src, nij_intercepts=nij_intercepts, nic_window=nic_window,
+                        nic_direction=nic_direction, temperature=temperature)
+    out.update(angle_criteria(src, params=params, temperature=temperature))
+    return out
+
+
+def load_criteria(response, *, nij_intercepts: NijIntercepts | str = NIJ_THESIS,
+                  nic_window=(0.0, 0.150), nic_direction: str = "rear",
+                  temperature: float | None = None) -> dict:  # fmt: skip
+    """The criteria of :func:`criteria` that need the accelerations and loads: NIC, Nij and Nkm
+    (with their combinations). Every value is a maximum over the samples (refined on a peak
+    grid), so those of disjoint sample sets combine by ``max`` (:mod:`neckjax.metrics.peak_windows`)."""
+    src, _ = peak_source(response)
     out = {"NIC": nic(src, window=nic_window, direction=nic_direction, temperature=temperature)}
     n = nij(src, intercepts=nij_intercepts, temperature=temperature)
     out["Nij"] = n.pop("max")
@@ -448,13 +377,25 @@ def criteria(response, *, params=None, nij_intercepts: NijIntercepts | str = NIJ
     k = nkm(src, temperature=temperature)
     out["Nkm"] = k.pop("max")
     out.update(k)
+    return out
+
+
+def angle_criteria(response, *, params=None, temperature: float | None = None) -> dict:
+    """The criteria of :func:`criteria` from the joint angles alone: IV-NIC (max and per level)
+    and, with ``params``, LIMFRAC (max and per joint)."""
+    from neckjax.model.params import JOINT_NAMES
+
+    src, _ = peak_source(response)
     plane = "sagittal" if params is None else params.plane
-    iv = iv_nic(src, plane=plane, temperature=temperature)
-    out["IVNIC"] = iv["max"]
+    peaks = _phi_peaks(src) if temperature is None else None  # shared by both
+    flex0, ext0 = iv_nic_ranges(plane)
+    iv = _angle_ratio(src, flex0, ext0, None, temperature, "physiological ranges", peaks)
+    out = {"IVNIC": iv["max"]}
     for j, name in enumerate(JOINT_NAMES):
         out[f"IVNIC_{name}"] = iv["level"][..., j]
     if params is not None:
-        lf = limit_fraction(src, params.lim_flex, params.lim_ext, temperature=temperature)
+        lf = _angle_ratio(src, params.lim_flex, params.lim_ext, None, temperature,
+                          "rotational limits", peaks)  # fmt: skip
         out["LIMFRAC"] = lf["max"]
         for j, name in enumerate(JOINT_NAMES):
             out[f"LIMFRAC_{name}"] = lf["level"][..., j]

@@ -153,6 +153,15 @@ def unpack(y, model: str) -> State:
     )
 
 
+def accelerations_from_rates(dv, model: str):
+    """Generalized accelerations relative to T1 (n_coords,) [rad/s², m/s²] from the time
+    derivative ``dv`` of the rate block ``y[n_coords : 2 n_coords]`` of the state (the axial
+    rates are stored divided by L_SCALE)."""
+    if model == "1dof":
+        return dv
+    return dv.at[..., N_LINKS:].multiply(L_SCALE)
+
+
 def initial_state(model: str, dtype=jnp.float64, muscles: str = "none"):
     return jnp.zeros(2 * n_coords(model) + 2 + muscle_model.n_states(muscles), dtype)
 
@@ -188,9 +197,9 @@ class HeadNeck(eqx.Module):
             beta = dbeta = ddbeta = jnp.zeros((), jnp.result_type(t, float))
         return ax, az, beta, dbeta, ddbeta
 
-    def _terms(self, t, y):
-        """The pieces of A q̈_lab = g: mass matrix A, right-hand side g = Q - h - internal, the power
-        terms and β̈ (nothing here solves a linear system)."""
+    def kinematics(self, t, y):
+        """(state, pieces) at (t, y) that need no mass matrix: base motion, lab angles and rates,
+        link lengths, joint angles and moments (muscles included)."""
         p = self.params
         st = unpack(y, self.model)
         ax, az, beta, dbeta, ddbeta = self.base(t)
@@ -207,6 +216,17 @@ class HeadNeck(eqx.Module):
                                                     phi, phi_dot)
             tau = tau + tau_m
             musc["dz"] = dz
+        return st, dict(Theta=Theta, Theta_dot=Theta_dot, l=l, phi=phi, phi_dot=phi_dot, tau=tau,
+                        ax=ax, az=az, beta=beta, dbeta=dbeta, ddbeta=ddbeta, musc=musc)
+
+    def _terms(self, t, y):
+        """The pieces of A q̈_lab = g: mass matrix A, right-hand side g = Q - h - internal, the power
+        terms and β̈ (nothing here solves a linear system)."""
+        p = self.params
+        st, kin = self.kinematics(t, y)
+        Theta, Theta_dot, l, phi, phi_dot, tau = (
+            kin[k] for k in ("Theta", "Theta_dot", "l", "phi", "phi_dot", "tau"))
+        ax, az, dbeta, ddbeta = kin["ax"], kin["az"], kin["dbeta"], kin["ddbeta"]
         A = mass_matrix(Theta, l, p, self.model)
         h = velocity_terms(Theta, l, Theta_dot, st.ext_dot, p, self.model)
         Q = generalized_force(Theta, l, ax, az, p, self.model)
@@ -219,11 +239,7 @@ class HeadNeck(eqx.Module):
         p_diss = jnp.sum((p.c_rot + c_gate) * phi_dot**2)
         if self.model == "2dof":
             p_diss = p_diss + jnp.sum(p.c_axial * st.ext_dot**2)
-        kin = dict(
-            Theta=Theta, Theta_dot=Theta_dot, l=l, phi=phi, phi_dot=phi_dot, tau=tau, A=A,
-            qdot_lab=qdot_lab, ax=ax, az=az, beta=beta, dbeta=dbeta, musc=musc,
-        )  # fmt: skip
-        return A, Q - h - internal, p_in, p_diss, ddbeta, kin
+        return A, Q - h - internal, p_in, p_diss, ddbeta, dict(kin, A=A, qdot_lab=qdot_lab)
 
     def dynamics(self, t, y):
         """Return (q̈_rel, power terms, kinematic pieces) at (t, y)."""
@@ -439,59 +455,24 @@ class HeadNeck(eqx.Module):
         J = J.at[nd + 1, c_v : c_v + N_LINKS].set(-musc["M"] * tw)
         return J.at[nd + 1, c_z + nd].set(-s_m * musc["s_dot"])
 
-    # -- outputs ----------------------------------------------------------------------------------
+    # -- outputs (neckjax.model.outputs) ---------------------------------------------------------
+    def relative_kinematics(self, y):
+        """Joint angles and the head position in T1 axes from the state alone
+        (:func:`neckjax.model.outputs.relative_kinematics`)."""
+        from neckjax.model import outputs
+
+        return outputs.relative_kinematics(self, y)
+
     def outputs(self, t, y):
-        """Physical outputs at one (t, y); vmapped over the saved times by ``simulate``."""
-        p = self.params
-        st = unpack(y, self.model)
-        _, _, _, k = self.dynamics(t, y)
-        Theta, Theta_dot, l = k["Theta"], k["Theta_dot"], k["l"]
-        e, nvec = unit_vectors(Theta)
-        qdd = k["qdd_lab"]
-        Theta_dd = qdd[:N_LINKS]
-        l_dd = qdd[N_LINKS:] if self.model == "2dof" else jnp.zeros(N_LINKS)
-        seg = l[:, None] * e
-        seg_vel = (l * Theta_dot)[:, None] * nvec + st.ext_dot[:, None] * e
-        seg_acc = (
-            (l * Theta_dd)[:, None] * nvec
-            - (l * Theta_dot**2)[:, None] * e
-            + l_dd[:, None] * e
-            + (2.0 * st.ext_dot * Theta_dot)[:, None] * nvec
-        )
-        zero = jnp.zeros((1, 2))
-        points = jnp.concatenate([zero, jnp.cumsum(seg, 0)])
-        points_vel = jnp.concatenate([zero, jnp.cumsum(seg_vel, 0)])
-        points_acc = jnp.concatenate([zero, jnp.cumsum(seg_acc, 0)])
-        # T1-axes head position: the same chain with angles relative to T1.
-        e_rel, _ = unit_vectors(p.theta0 + st.dtheta)
-        head_t1 = jnp.sum(l[:, None] * e_rel, 0)
-        # Occipital-condyle load: Newton on the head point mass, F_oc (neck on head) = m8 (r̈8 + a_T1 + g).
-        a_field = jnp.stack([k["ax"], k["az"]])
-        f_on_head = p.mass[-1] * (points_acc[-1] + a_field)
-        rho = Theta[-1] - p.theta0[-1]  # head rotation from its initial orientation, lab axes
-        x_h = jnp.stack([jnp.cos(rho), jnp.sin(rho)])
-        z_h = jnp.stack([-jnp.sin(rho), jnp.cos(rho)])
-        f_on_neck = -f_on_head
-        kinetic = 0.5 * k["qdot_lab"] @ (k["A"] @ k["qdot_lab"])
-        potential = jnp.sum(
-            stiffness.elastic_potential(k["phi"], p, self.law)
-            + stiffness.limit_potential(k["phi"], p, self.limits)
-        )
-        if self.model == "2dof":
-            potential = potential + 0.5 * jnp.sum(p.k_axial * st.ext**2)
-        work_in = st.work_in
-        extra = {}
-        if self.muscles != "none":
-            potential = potential + muscle_model.potential(p, k["phi"])
-            _, activation, w_musc = muscle_model.muscle_state(y, n_coords(self.model))
-            work_in = work_in + w_musc
-            extra = dict(muscle_moment=k["musc"]["M"], muscle_activation=activation,
-                         muscle_excitation=k["musc"]["u"], muscle_work=w_musc)
-        return dict(
-            Theta=Theta, head_t1=head_t1, head_rot=rho, head_rot_t1=jnp.sum(k["phi"]),
-            phi=k["phi"], phi_dot=k["phi_dot"], joint_moment=k["tau"], extension=st.ext,
-            points=points, points_vel=points_vel, points_acc=points_acc,
-            oc_fx=f_on_neck @ x_h, oc_fz=f_on_neck @ z_h, oc_my=-k["tau"][-1],
-            kinetic=kinetic, potential=potential, dissipated=st.dissipated, work_in=work_in,
-            t1_rot=k["beta"], **extra,
-        )  # fmt: skip
+        """Physical outputs at one (t, y) (:func:`neckjax.model.outputs.outputs`); vmapped over
+        the saved times by ``simulate``."""
+        from neckjax.model import outputs
+
+        return outputs.outputs(self, t, y)
+
+    def loads_given_accelerations(self, t, y, qdd_rel):
+        """The outputs that need accelerations, with q̈ relative to T1 given instead of solved
+        (:func:`neckjax.model.outputs.loads_given_accelerations`)."""
+        from neckjax.model import outputs
+
+        return outputs.loads_given_accelerations(self, t, y, qdd_rel)

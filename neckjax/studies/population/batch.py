@@ -72,7 +72,9 @@ def compiled_chunk_fn(run: RunConfig, t_end, n_save, temperature=None):
 
 def member_criteria(params, pulses, *, run: RunConfig, t_end, n_save, temperature=None):
     """Per-member criteria and solver stats of a batch (leading axis of ``params``/``pulses``): the
-    vmapped ``simulate(..., throw=False)`` and :func:`neckjax.metrics.injury.criteria`. Traced
+    vmapped ``simulate(..., throw=False)`` and the criteria of its peak grid, with the exact loads
+    evaluated around their peaks only (:mod:`neckjax.metrics.peak_windows`; with a
+    ``temperature``, :func:`neckjax.metrics.injury.criteria` on every sample). Traced
     under :func:`neckjax.core.loop_kernels.kernel_trace`, the members are solved one after the
     other (``lax.map``) instead: the whole chunk is then one kernel, ~2× faster per member on a
     CPU than the vmapped batch (benchmarks/results/loop_kernels.md)."""
@@ -80,14 +82,18 @@ def member_criteria(params, pulses, *, run: RunConfig, t_end, n_save, temperatur
     import jax.numpy as jnp
 
     from neckjax.core import loop_kernels
-    from neckjax.metrics import injury
+    from neckjax.metrics import injury, peak_windows
     from neckjax.simulation.simulate import simulate
 
     def one(p, pulse):
         r = simulate(p, pulse, config=run, t_end=t_end, n_save=n_save, throw=False)
-        fine, refine = injury.peak_source(r)  # criteria and peaks from the peak grid
-        out = injury.criteria(fine, params=p, temperature=temperature)
-        out["NIC_front"] = injury.nic(fine, direction="front", temperature=temperature)
+        if temperature is None and r.fine_t is not None:  # loads only around their peaks
+            out = peak_windows.criteria(r, params=p, nic_directions=("rear", "front"))
+            fine, refine = peak_windows.state_samples(r), True
+        else:  # smooth maxima need every sample
+            fine, refine = injury.peak_source(r)  # criteria and peaks from the peak grid
+            out = injury.criteria(fine, params=p, temperature=temperature)
+            out["NIC_front"] = injury.nic(fine, direction="front", temperature=temperature)
         out["head_rot_t1_max"] = injury.peak_max(fine.head_rot_t1, refine=refine)
         out["head_rot_t1_min"] = -injury.peak_max(-fine.head_rot_t1, refine=refine)
         out["head_x_t1_min"] = -injury.peak_max(-fine.head_x_t1, refine=refine)
@@ -98,6 +104,19 @@ def member_criteria(params, pulses, *, run: RunConfig, t_end, n_save, temperatur
     if loop_kernels.in_graph():
         return jax.lax.map(lambda a: one(*a), (params, pulses))
     return jax.vmap(one)(params, pulses)
+
+
+def program_record(cfg: PopulationConfig) -> dict:
+    """How this process computes a chunk, beyond the configuration: whether the solve is one
+    loop kernel (:mod:`neckjax.core.loop_kernels`; the members are then solved one after the
+    other, not vmapped, and their steps can differ at round-off) and how the criteria are taken.
+    Recorded in a run directory; a resumed run must match it (:func:`~.storage.prepare_run_dir`)."""
+    from neckjax.core import loop_kernels
+    from neckjax.metrics import peak_windows
+
+    kernel = loop_kernels.active() and cfg.model.model in loop_kernels.MODELS
+    return {"loop_kernel": bool(kernel),
+            "criteria": f"peak windows (per_series {peak_windows.PER_SERIES}, half {peak_windows.HALF})"}
 
 
 class ChunkRunner:

@@ -1,7 +1,8 @@
 """Population run directories: ``config.json``, one Parquet file per chunk, integrity checks.
 
-``DIR/config.json`` holds the configuration and its hash (:func:`~.schema.config_hash`); a run
-directory from a different configuration is refused. Each chunk is written atomically to
+``DIR/config.json`` holds the configuration and its hash (:func:`~.schema.config_hash`) and how
+the chunks are computed (:func:`~.batch.program_record`: loop kernel or not, how the criteria are
+taken); a run directory from a different configuration or program is refused. Each chunk is written atomically to
 ``DIR/chunks/chunk_XXXXX.parquet`` (the members' inputs next to their criteria); a rerun checks the
 finished chunks (a damaged file is a :class:`CorruptChunkError` naming the file, with the advice to
 delete it) and skips them. :func:`load_results` returns every finished member in member order.
@@ -74,14 +75,21 @@ def check_chunk(path: Path, idx: np.ndarray, members) -> None:
         raise _corrupt(path, f"holds {got.size} members other than the {want.size} expected")
 
 
+_KERNEL_HINT = (", or set NECKJAX_LOOP_KERNELS to what the run used (1: one loop kernel, 0: not; "
+                "neckjax.core.loop_kernels)")
+
+
 def prepare_run_dir(cfg: PopulationConfig, out_dir: str | Path) -> Path:
     """Create ``out_dir`` with ``config.json``, or check that an existing one is for ``cfg``."""
     from neckjax.core.version import __version__
     from neckjax.core.atomic import write_json
 
+    from neckjax.studies.population.batch import program_record
+
     cfg = validate_config(cfg)
     out_dir = Path(out_dir)
     digest = config_hash(cfg)
+    program = program_record(cfg)
     meta = out_dir / "config.json"
     if meta.exists():
         try:
@@ -93,13 +101,19 @@ def prepare_run_dir(cfg: PopulationConfig, out_dir: str | Path) -> Path:
                 f"{out_dir} holds a run of a different configuration (hash {str(old.get('hash'))[:12]} "
                 f"!= {digest[:12]}); refusing to mix results: use a new --out directory"
             )
+        if old.get("program") != program:
+            raise ValueError(
+                f"{meta}: its chunks were computed by another program ({old.get('program', 'not recorded: an older neckjax')}) "
+                f"than this process's ({program}); refusing to mix results: use a new --out "
+                f"directory{_KERNEL_HINT if (old.get('program') or {}).get('criteria') == program['criteria'] else ''}"
+            )
     elif (out_dir / "chunks").exists() and any((out_dir / "chunks").iterdir()):
         raise ValueError(f"{out_dir} has chunks but no config.json; refusing to reuse it")
     else:
         import jax
 
         write_json(meta, {"format": "neckjax.studies.population/1", "hash": digest, "config": cfg.to_dict(),
-                          "source": cfg.source, "neckjax": __version__,
+                          "source": cfg.source, "neckjax": __version__, "program": program,
                           "jax_enable_x64": bool(jax.config.jax_enable_x64)})  # fmt: skip
     return out_dir
 
