@@ -174,6 +174,10 @@ def nic(response, *, window=(0.0, 0.150), direction: str = "rear", temperature: 
 
 
 # ---- Nij / Nkm -------------------------------------------------------------------------------
+#: (force >= 0, moment >= 0) of each combination, in the order of :func:`quadrants`
+QUADRANT_SIGNS = ((True, False), (True, True), (False, False), (False, True))
+
+
 def quadrants(force, moment):
     """One-hot (n_t, 4) membership of each sample in (force>=0 & M<0, force>=0 & M>=0,
     force<0 & M<0, force<0 & M>=0), i.e. (NTE, NTF, NCE, NCF) for Nij with ``force = Fz``.
@@ -183,7 +187,8 @@ def quadrants(force, moment):
     """
     pos_f = jnp.asarray(force) >= 0.0
     pos_m = jnp.asarray(moment) >= 0.0
-    return jnp.stack([pos_f & ~pos_m, pos_f & pos_m, ~pos_f & ~pos_m, ~pos_f & pos_m], axis=-1)
+    return jnp.stack([(pos_f if f else ~pos_f) & (pos_m if m else ~pos_m)
+                      for f, m in QUADRANT_SIGNS], axis=-1)  # fmt: skip
 
 
 def normalised_load(force, moment, intercepts: NijIntercepts):
@@ -247,7 +252,7 @@ def quadrant_edge_values(force, moment, inside, intercepts: NijIntercepts):
     on_f = jnp.where(cf, jnp.abs(mb) / m_int, ninf)
     on_m = jnp.where(cm, jnp.abs(fb) / f_int, ninf)
     out = []
-    for pos_f, pos_m in ((True, False), (True, True), (False, False), (False, True)):
+    for pos_f, pos_m in QUADRANT_SIGNS:
         a = jnp.where((mb >= 0.0) == pos_m, on_f, ninf)
         b = jnp.where((fb >= 0.0) == pos_f, on_m, ninf)
         out.append(jnp.maximum(a, b))

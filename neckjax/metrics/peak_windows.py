@@ -73,12 +73,15 @@ def state_samples(response) -> StateSamples:
                         head_x_t1=head[:, 0] - head[0, 0])  # fmt: skip
 
 
-def load_samples(field, t, y, *, dense_grid: bool = True) -> LoadSamples:
-    """:class:`LoadSamples` of the states ``y`` (n, n_y) at times ``t`` (n,)."""
-    out = jax.vmap(field.outputs)(t, y)
+def _load_samples(t, out) -> LoadSamples:
+    """The fields :class:`LoadSamples` keeps of an outputs dictionary ``out`` at times ``t``."""
     return LoadSamples(t=t, points_acc=out["points_acc"], points_vel=out["points_vel"],
-                       oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"],
-                       dense_grid=dense_grid)  # fmt: skip
+                       oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"])  # fmt: skip
+
+
+def load_samples(field, t, y) -> LoadSamples:
+    """The exact :class:`LoadSamples` of the states ``y`` (n, n_y) at times ``t`` (n,)."""
+    return _load_samples(t, jax.vmap(field.outputs)(t, y))
 
 
 def _rate_derivatives(v, h):
@@ -104,9 +107,8 @@ def estimated_loads(response) -> tuple[LoadSamples, LoadSamples]:
     fourth, second = _rate_derivatives(y[:, n : 2 * n], t[1] - t[0])  # the peak grid is uniform
 
     def loads(dv):
-        out = jax.vmap(field.loads_given_accelerations)(t, y, accelerations_from_rates(dv, field.model))
-        return LoadSamples(t=t, points_acc=out["points_acc"], points_vel=out["points_vel"],
-                           oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"])  # fmt: skip
+        qdd = accelerations_from_rates(dv, field.model)
+        return _load_samples(t, jax.vmap(field.loads_given_accelerations)(t, y, qdd))
 
     return loads(fourth), loads(second)
 
@@ -144,8 +146,7 @@ def candidates(loads: LoadSamples, rough: LoadSamples | None = None, *, nij_inte
         force, moment = getattr(loads, field), loads.oc_my  # the moment needs no acceleration
         slack = 0.0 if rough is None else jnp.abs(force - getattr(rough, field))
         found += _local_maxima(injury.normalised_load(force, moment, intercepts), per_series)
-        for k, (pos_f, pos_m) in enumerate(((True, False), (True, True), (False, False),
-                                            (False, True))):  # order of injury.quadrants
+        for pos_f, pos_m in injury.QUADRANT_SIGNS:
             side = (force >= -slack) if pos_f else (force < slack)
             member = side & ((moment >= 0.0) == pos_m)
             value = (jnp.abs(force) / (intercepts.tension if pos_f else intercepts.compression)
@@ -158,14 +159,15 @@ def candidates(loads: LoadSamples, rough: LoadSamples | None = None, *, nij_inte
 
 def criteria(response, *, params=None, nij_intercepts=injury.NIJ_THESIS,
              nic_window=(0.0, 0.150), nic_directions=("rear",), per_series: int = PER_SERIES,
-             half: int = HALF) -> dict:  # fmt: skip
+             half: int = HALF, states: StateSamples | None = None) -> dict:  # fmt: skip
     """:func:`neckjax.metrics.injury.criteria` of one simulated ``response`` (with its peak grid),
     the exact loads evaluated only in the windows of the module doc.
 
     ``nic_directions``: NIC is computed for the first (key ``NIC``) and each further one
-    (``NIC_<direction>``). Without a peak grid, or one of fewer than ``2·half + 1`` samples, the
-    whole grid is used (:func:`~neckjax.metrics.injury.criteria`). One response: ``vmap`` it for
-    a batch.
+    (``NIC_<direction>``). ``states``: :func:`state_samples` of the response, when the caller
+    has it already. Without a peak grid, or one of fewer than ``2·half + 1`` samples, the whole
+    grid is used (:func:`~neckjax.metrics.injury.criteria`). One response: ``vmap`` it for a
+    batch.
     """
     first, *others = nic_directions
     n_f = 0 if getattr(response, "fine_t", None) is None else response.fine_t.shape[-1]
@@ -192,5 +194,6 @@ def criteria(response, *, params=None, nij_intercepts=injury.NIJ_THESIS,
                                        nic_window=nic_window, nic_direction=first))  # fmt: skip
     for d in others:
         out[f"NIC_{d}"] = largest(injury.nic(windows, window=nic_window, direction=d))
-    out.update(injury.angle_criteria(state_samples(response), params=params))
+    states = state_samples(response) if states is None else states
+    out.update(injury.angle_criteria(states, params=params))
     return out

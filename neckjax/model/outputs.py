@@ -26,6 +26,7 @@ def relative_kinematics(field, y):
     head_t1 = jnp.sum((field.params.length + st.ext)[:, None] * e_rel, 0)
     return {"phi": joint_angles(st.dtheta), "head_t1": head_t1}
 
+
 def outputs(field, t, y):
     """Physical outputs at one (t, y); vmapped over the saved times by ``simulate``."""
     st = unpack(y, field.model)
@@ -53,15 +54,17 @@ def outputs(field, t, y):
         dissipated=st.dissipated, work_in=work_in, t1_rot=k["beta"], **extra,
     )  # fmt: skip
 
+
 def loads_given_accelerations(field, t, y, qdd_rel):
-    """The outputs of :meth:`outputs` that need accelerations (``points``, ``points_vel``,
+    """The outputs of :func:`outputs` that need accelerations (``points``, ``points_vel``,
     ``points_acc``, ``oc_fx``, ``oc_fz``, ``oc_my``, ``head_rot``, ``head_rot_t1``, ``phi``,
     ``Theta``), with the generalized accelerations relative to T1 ``qdd_rel`` (n_coords,)
     [rad/s², m/s²] given instead of solved: no mass matrix. With ``qdd_rel`` of
-    :meth:`dynamics` it equals :meth:`outputs`; :mod:`neckjax.metrics.peak_windows` passes
+    :meth:`~neckjax.model.dynamics.HeadNeck.dynamics` it equals :func:`outputs`; :mod:`neckjax.metrics.peak_windows` passes
     differences of the dense solution's rates, an estimate of the loads."""
     st, k = field.kinematics(t, y)
     return _point_loads(field, st, k, qdd_rel.at[:N_LINKS].add(k["ddbeta"]))
+
 
 def _point_loads(field, st, k, qdd):
     """Point motions and occipital-condyle loads from the pieces ``k`` and q̈_lab ``qdd``."""

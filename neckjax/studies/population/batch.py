@@ -88,8 +88,8 @@ def member_criteria(params, pulses, *, run: RunConfig, t_end, n_save, temperatur
     def one(p, pulse):
         r = simulate(p, pulse, config=run, t_end=t_end, n_save=n_save, throw=False)
         if temperature is None and r.fine_t is not None:  # loads only around their peaks
-            out = peak_windows.criteria(r, params=p, nic_directions=("rear", "front"))
             fine, refine = peak_windows.state_samples(r), True
+            out = peak_windows.criteria(r, params=p, nic_directions=("rear", "front"), states=fine)
         else:  # smooth maxima need every sample
             fine, refine = injury.peak_source(r)  # criteria and peaks from the peak grid
             out = injury.criteria(fine, params=p, temperature=temperature)

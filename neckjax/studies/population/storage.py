@@ -2,8 +2,9 @@
 
 ``DIR/config.json`` holds the configuration and its hash (:func:`~.schema.config_hash`) and how
 the chunks are computed (:func:`~.batch.program_record`: loop kernel or not, how the criteria are
-taken); a run directory from a different configuration or program is refused. Each chunk is written atomically to
-``DIR/chunks/chunk_XXXXX.parquet`` (the members' inputs next to their criteria); a rerun checks the
+taken); a run directory from a different configuration or program is refused. Each chunk is
+written atomically to ``DIR/chunks/chunk_XXXXX.parquet`` (the members' inputs next to their
+criteria); a rerun checks the
 finished chunks (a damaged file is a :class:`CorruptChunkError` naming the file, with the advice to
 delete it) and skips them. :func:`load_results` returns every finished member in member order.
 """
@@ -101,11 +102,14 @@ def prepare_run_dir(cfg: PopulationConfig, out_dir: str | Path) -> Path:
                 f"{out_dir} holds a run of a different configuration (hash {str(old.get('hash'))[:12]} "
                 f"!= {digest[:12]}); refusing to mix results: use a new --out directory"
             )
-        if old.get("program") != program:
+        was = old.get("program")
+        if was != program:
+            # only the loop-kernel mode differs: the environment variable restores it
+            hint = _KERNEL_HINT if was and was.get("criteria") == program["criteria"] else ""
             raise ValueError(
-                f"{meta}: its chunks were computed by another program ({old.get('program', 'not recorded: an older neckjax')}) "
-                f"than this process's ({program}); refusing to mix results: use a new --out "
-                f"directory{_KERNEL_HINT if (old.get('program') or {}).get('criteria') == program['criteria'] else ''}"
+                f"{meta}: its chunks were computed by another program "
+                f"({was or 'not recorded: an older neckjax'}) than this process's ({program}); "
+                f"refusing to mix results: use a new --out directory{hint}"
             )
     elif (out_dir / "chunks").exists() and any((out_dir / "chunks").iterdir()):
         raise ValueError(f"{out_dir} has chunks but no config.json; refusing to reuse it")
