@@ -429,3 +429,30 @@ def test_synthetic_recovery_truth_inside_the_intervals(tmp_path):
         assert row["se"] < 0.1 * row["value"]  # and the data do determine them
     assert 0.5 < unc["s2"] < 2.0  # residuals in units of the true noise
     assert s["loss_best"] < s["loss_nominal"] / 5
+
+
+def test_subject_check_on_the_report_program_equals_its_own_solves():
+    """The fit runs the per-volunteer check on its report responses' program (0.5 ms grid, no
+    compile of its own); the fractions on the 2 ms samples equal those of the check's own solves.
+    A solve whose save times miss the check grid is an error, not a silently other sample set."""
+    from neckjax.core import executables
+    from neckjax.fit.validation import nbdl_subject_check
+
+    cfg = load_config("nbdl15g_frontal")
+    prob, _ = build_problem(cfg)
+    fe = prob.experiments[0]
+    params = prob.pmap.nominal
+    executables.COUNTS.pop("_solve", None)
+    shared = nbdl_subject_check(params, channels=("head_x", "head_rot_t1"),
+                                simulate=lambda p, pulse: prob.report_response(p, fe, pulse=pulse))
+    prob.responses(prob.pmap.z0())  # the report's own call: no further compilation
+    assert sum(executables.COUNTS["_solve"].values()) == 1
+    own = nbdl_subject_check(params, channels=("head_x", "head_rot_t1"),
+                             **cfg.run.simulate_kwargs())
+    assert len(shared) == len(own) == 14
+    for a, b in zip(shared, own):
+        assert (a["subject"], a["channel"], a["ok"]) == (b["subject"], b["channel"], True)
+        assert a["fraction_inside"] == pytest.approx(b["fraction_inside"], abs=1e-12)
+    with pytest.raises(ValueError, match="do not include the check grid"):
+        nbdl_subject_check(params, dt=0.0012, simulate=lambda p, pulse: prob.report_response(
+            p, fe, pulse=pulse))

@@ -39,6 +39,7 @@ __all__ = ["Target", "DynamicProblem", "StaticProblem", "forward_jacobian", "sha
 
 DEG = math.pi / 180.0
 BAD_RESIDUAL = 1e3  #: residual assigned to every point of a failed solve (rejects the step)
+REPORT_DT = 5e-4  #: [s] save spacing of the responses for plots, ratings and checks
 
 
 from neckjax.core.errors import lenient_errors  # noqa: E402  (re-exported for the fit)
@@ -325,18 +326,22 @@ class DynamicProblem:
         return self.loss == "corridor"
 
     # ---- evaluation for reports -------------------------------------------------------------
-    def responses(self, z, *, dt_save: float = 5e-4):
-        """Dense Responses (``dt_save``) of every experiment, for plots and ISO ratings."""
+    def report_response(self, params, fe: FitExperiment, *, pulse=None,
+                        dt_save: float = REPORT_DT):
+        """Dense Response of ``fe`` (every ``dt_save`` over its window; ``pulse``: another input of
+        the same sample count, e.g. a subject's) for plots, ratings and checks. Every call with the
+        same shapes runs one compiled program."""
         import diffrax
 
+        t1 = fe.experiment.window[1]
+        ts = np.arange(int(round(t1 / dt_save)) + 1) * dt_save
+        return self.simulate(params, fe, ts=ts[ts <= t1 + 1e-12], pulse=pulse,
+                             adjoint=diffrax.RecursiveCheckpointAdjoint())
+
+    def responses(self, z, *, dt_save: float = REPORT_DT):
+        """:meth:`report_response` of every experiment (its own input) at ``z``."""
         params = self.pmap.params(jnp.asarray(z, float))
-        out = []
-        for fe in self.experiments:
-            t1 = fe.experiment.window[1]
-            ts = np.arange(int(round(t1 / dt_save)) + 1) * dt_save
-            out.append(self.simulate(params, fe, ts=ts[ts <= t1 + 1e-12],
-                                     adjoint=diffrax.RecursiveCheckpointAdjoint()))
-        return out
+        return [self.report_response(params, fe, dt_save=dt_save) for fe in self.experiments]
 
     def iso_ratings(self, z, responses=None) -> dict[str, dict[str, float]]:
         """Exact ISO/TS 18571 per experiment and fitted channel (of ``responses`` if given)."""

@@ -165,10 +165,15 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
     if cfg["validation"]["nbdl_subjects"]:
         from neckjax.fit.validation import nbdl_subject_check
 
-        opts = cfg.run.simulate_kwargs()
+        # on the report responses' program where the fit has the NBDL experiment (no compile of
+        # its own: ~5 s of a cold default fit)
+        fe = next((fe for fe in getattr(problem, "experiments", ())
+                   if fe.experiment.name == "nbdl15g" and fe.experiment.window[1] >= 0.2), None)
+        sim = None if fe is None else (
+            lambda p, pulse: problem.report_response(p, fe, pulse=pulse))
         subjects = []
         for label, p in (("thesis", pmap.nominal), ("fitted", fitted)):
-            for row in nbdl_subject_check(p, **opts):
+            for row in nbdl_subject_check(p, simulate=sim, **cfg.run.simulate_kwargs()):
                 subjects.append({"params": label, **row})
         _csv(out / "subjects.csv", ["params", "subject", "channel", "fraction_inside", "ok"],
              [[r["params"], r["subject"], r["channel"], r["fraction_inside"], r["ok"]]
