@@ -293,7 +293,11 @@ def test_cli_design_writes_outputs(tmp_path):
 
 
 @pytest.mark.slow
-def test_optimiser_keeps_the_best_feasible_iterate():
+def test_optimiser_keeps_the_best_feasible_iterate(tmp_path, monkeypatch):
+    """... and its value-and-gradient program is kept on disk: it holds no host callback (equinox's
+    raising checks are one), so a second ``neckjax design`` loads it instead of compiling (the
+    first gradient is ~30 s of a cold run's ~55 s)."""
+    from neckjax.core import executables
     from neckjax.design.config import DEFAULT_CONFIG, load_config
     from neckjax.design.optimize import DesignProblem, optimise, reference_criteria
 
@@ -307,7 +311,11 @@ def test_optimiser_keeps_the_best_feasible_iterate():
         jnp.asarray(cfg.stroke_efficiency), jnp.asarray(cfg.k_bottom), cfg.weights, ref,
         jnp.asarray(cfg.penalty), o,
     )  # fmt: skip
+    monkeypatch.setattr(executables, "folder", lambda: tmp_path)
+    executables.clear_memory()
     res = optimise(pr, n_start=1, n_local=1, steps=3, z_start=sp.z_of(cfg.start))
+    executables.clear_memory()
+    assert len(list(tmp_path.glob("terms_and_gradient-*.bin"))) == 1
     assert len(res.history) == 2 + 3 and res.feasible
     feas = [h["objective"] for h in res.history if h["feasible"]]
     assert float(res.terms.objective) == pytest.approx(min(feas))

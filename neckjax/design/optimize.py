@@ -185,9 +185,15 @@ def optimise(
     k = len(problem.space.names)
 
     from neckjax.core import executables
+    from neckjax.core.errors import lenient_errors
 
-    def vg(z, pr):  # compiled once, kept in the executable cache (a second run loads it)
-        return executables.call(terms_and_gradient, z, pr)
+    def vg(z, pr):
+        # compiled once and kept in the executable cache, so a second run loads it. Traced with
+        # equinox's checks as NaN: a raising check is a host callback (the implicit adjoint's
+        # linear solves), which no executable file can hold; a failed check gives a NaN gradient,
+        # and the local search of that start stops (below)
+        with lenient_errors():
+            return executables.call(terms_and_gradient, z, pr)
 
     hist: list[dict] = []
     best = {"z": None, "obj": np.inf, "terms": None, "g": None}
@@ -233,6 +239,11 @@ def optimise(
         z, g = Z[i], grads[i]
         state = opt.init(z)
         for step in range(1, steps + 1):
+            if not np.all(np.isfinite(np.asarray(g))):
+                if log:
+                    log(f"  start {i} step {step - 1}: the gradient is not finite (a failed "
+                        "solve of a fold's optimum); this start stops here")
+                break
             upd, state = opt.update(g, state)
             z = optax.apply_updates(z, upd)
             t, g = vg(z, problem)
