@@ -8,7 +8,8 @@ ratios come from the same minutes of a shared machine:
 - ``neckjax simulate --case rear-32kmh --no-plots``: a first process (fresh cache folder) and the
   second and later processes (the target: <= 1.5x ``import jax``);
 - ``neckjax population studies/rear_population.toml`` cold (fresh cache) and warm (second run);
-- ``neckjax fit`` (the default problem) with a fresh cache; ``neckjax design``.
+- ``neckjax fit`` (the default problem) and ``neckjax design`` (the shipped default), each with a
+  fresh cache and then a second run on that cache.
 
 Every tree given (``--tree DIR``, e.g. this checkout and a baseline checkout) gets its own cache
 folders (``XDG_CACHE_HOME``) and its own output folders; the rounds alternate between the trees.
@@ -94,18 +95,17 @@ def main(argv=None) -> int:
                     "--no-plots", *(["--n", str(a.population_n)] if a.population_n else [])],
                     cache)  # fmt: skip
                 run("python -c 'import jax'", t, [PY, "-c", "import jax"], caches[t])
-    if "fit" in a.what:
-        for i, t in enumerate(trees):
-            cache = work / f"fit-cache-{i}"
-            shutil.rmtree(cache, ignore_errors=True)
-            run("fit (default), fresh cache", t, [PY, "-m", "neckjax", "fit", "--out",
-                str(work / f"fit-{i}"), "--no-progress"], cache)  # fmt: skip
-            run("python -c 'import jax'", t, [PY, "-c", "import jax"], caches[t])
-    if "design" in a.what:
-        for i, t in enumerate(trees):
-            run("design (default)", t, [PY, "-m", "neckjax", "design", "--out",
-                str(work / f"design-{i}")], caches[t])  # fmt: skip
-            run("python -c 'import jax'", t, [PY, "-c", "import jax"], caches[t])
+    for what, cmd in (("fit", ["fit", "--no-progress"]), ("design", ["design"])):
+        if what not in a.what:
+            continue
+        for phase in ("fresh cache", "second run"):
+            for i, t in enumerate(trees):
+                cache = work / f"{what}-cache-{i}"
+                if phase == "fresh cache":
+                    shutil.rmtree(cache, ignore_errors=True)
+                run(f"{what} (default), {phase}", t, [PY, "-m", "neckjax", cmd[0], "--out",
+                    str(work / f"{what}-{i}-{phase[:5]}"), *cmd[1:]], cache)  # fmt: skip
+                run("python -c 'import jax'", t, [PY, "-c", "import jax"], caches[t])
     load = os.getloadavg()
     lines = ["# Start-up and command times (benchmarks/bench_startup.py)", "",
              f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; load "

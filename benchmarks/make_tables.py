@@ -306,7 +306,37 @@ def loop_kernels() -> str:
             + source_line("loop_kernels.md"))
 
 
+def command_times() -> str:
+    """Median wall time per command and tree, each process fresh (startup.md)."""
+    import statistics
+
+    t = table("startup.md", columns=("tree", "command", "wall [s]"))
+    it, ic, iw = t.column("tree"), t.column("command"), t.column("wall [s]")
+    trees = list(dict.fromkeys(r[it] for r in t.rows))
+    commands = list(dict.fromkeys(r[ic] for r in t.rows))
+    rows = []
+    for c in commands:
+        cells = []
+        for tr in trees:
+            w = [float(r[iw]) for r in t.rows if r[ic] == c and r[it] == tr]
+            cells.append(f"{statistics.median(w):.1f} ({len(w)})" if w else "–")
+        rows.append((c, *cells))
+    header = ("command", *(f"{tr}: median wall [s] (runs)" for tr in trees))
+    return render(header, rows, ["l"] + ["r"] * len(trees)) + "\n" + source_line("startup.md")
+
+
+def mixed_fit() -> str:
+    """The shipped NBDL mixed-effects fit: its run and issue #24's targets (mixed.md)."""
+    a = table("mixed.md", heading="Run", columns=("process wall [s]",))
+    b = table("mixed.md", heading="Targets", columns=("channel",))
+    return (render(a.header, a.rows, ["r"] * len(a.header)) + "\n"
+            + render(b.header, b.rows, ["l"] + ["r"] * (len(b.header) - 1)) + "\n"
+            + source_line("mixed.md"))
+
+
 GENERATORS: dict[str, Callable[[], str]] = {
+    "command-times": command_times,
+    "mixed-fit": mixed_fit,
     "thesis-table": thesis_table,
     "thesis-agreement": thesis_agreement,
     "simulate-speed": simulate_speed,
