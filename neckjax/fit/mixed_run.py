@@ -129,7 +129,7 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
     from neckjax.model.params import save_params
     from neckjax.simulation import records
 
-    mean = sp.pmap.params(jnp.asarray(fit.beta))
+    mean = sp.pmap.compiled("params")(jnp.asarray(fit.beta))
     save_params(mean, out / "params.json", run=records.block(
         command="fit", source=str(cfg.source), plane=mean.plane, config=cfg.fit.run))
     _csv(out, "ebes.csv", ["subject", "random_effect", "eta", "value"],
@@ -201,7 +201,7 @@ def _population(sp, cfg, fit, vp, ridx, random, flags, dropped, shrink) -> dict:
     entries = [lab for g in pmap.groups for lab in g.labels()]
     fixed = []
     for k, (d, g) in enumerate(zip(desc, groups)):
-        lo, hi = (np.asarray(pmap.flat_values(jnp.asarray(fit.beta + s * Z95 * se_z[k]
+        lo, hi = (np.asarray(pmap.compiled("flat_values")(jnp.asarray(fit.beta + s * Z95 * se_z[k]
                                                           * np.eye(len(desc))[k])))[k]
                   for s in (-1.0, 1.0))
         dv = float(pmap.value_jacobian(fit.beta)[k])
@@ -242,7 +242,7 @@ def _population(sp, cfg, fit, vp, ridx, random, flags, dropped, shrink) -> dict:
     for i, sid in enumerate(sp.subjects):
         phi = fit.beta.copy()
         phi[ridx] += fit.b[i]
-        vals = np.asarray(pmap.flat_values(jnp.asarray(phi)))
+        vals = np.asarray(pmap.compiled("flat_values")(jnp.asarray(phi)))
         ebes[sid] = [{"name": lab, "eta": float(fit.b[i, j]), "value": float(vals[ridx[j]])}
                      for j, lab in enumerate(random)]
     return {"format": "neckjax-population-1", "fit": cfg.name, "config": cfg.source,
@@ -281,7 +281,7 @@ def _draws(pmap, fit, vp, random, ridx, n, seed, inflation=1.0) -> list[dict]:
     for _ in range(n):
         beta = rng.multivariate_normal(fit.beta, Cb, method="eigh")
         theta = rng.multivariate_normal(fit.theta, Ct, method="eigh")
-        vals = np.asarray(pmap.flat_values(jnp.asarray(beta)))
+        vals = np.asarray(pmap.compiled("flat_values")(jnp.asarray(beta)))
         L = np.asarray(_chol(vp, theta))
         out.append({"fixed": [float(v) for v in vals], "omega_cholesky": L.tolist()})
     return out

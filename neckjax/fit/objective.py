@@ -340,7 +340,7 @@ class DynamicProblem:
 
     def responses(self, z, *, dt_save: float = REPORT_DT):
         """:meth:`report_response` of every experiment (its own input) at ``z``."""
-        params = self.pmap.params(jnp.asarray(z, float))
+        params = self.pmap.compiled("params")(jnp.asarray(z, float))
         return [self.report_response(params, fe, dt_save=dt_save) for fe in self.experiments]
 
     def iso_ratings(self, z, responses=None) -> dict[str, dict[str, float]]:

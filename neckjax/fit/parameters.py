@@ -276,6 +276,17 @@ class ParameterMap:
             k += g.size
         self.size = k
         self.v0 = [g.start_value(nominal) for g in self.groups]
+        self._compiled: dict[str, object] = {}
+
+    def compiled(self, name: str):
+        """The method ``name`` (``params``, ``flat_values``, ``prior_jacobian``) as one compiled
+        program, kept per map. Called on concrete values operation by operation, each of its JAX
+        operations compiles a small program of its own in every process (tens of ms each, some
+        sixty in a fit's reports); inside a trace it is inlined like the method itself."""
+        fn = self._compiled.get(name)
+        if fn is None:
+            fn = self._compiled[name] = jax.jit(getattr(self, name))
+        return fn
 
     def z0(self, values=None) -> np.ndarray:
         """Start vector: nominal values (factors 1), or ``values`` (list per group)."""
@@ -306,7 +317,14 @@ class ParameterMap:
 
     def value_jacobian(self, z) -> np.ndarray:
         """d v / d z (diagonal), for standard errors of v by the delta method."""
-        return np.asarray(jax.jacfwd(self.flat_values)(jnp.asarray(z, float))).diagonal()
+        return np.asarray(self.compiled("_value_jacobian")(jnp.asarray(z, float))).diagonal()
+
+    def _value_jacobian(self, z):
+        return jax.jacfwd(self.flat_values)(z)
+
+    def prior_jacobian(self, z):
+        """d(prior residuals)/dz, (n_prior, size)."""
+        return jax.jacfwd(self.prior_residuals)(z)
 
     def bounds_z(self) -> list[tuple[float, float] | None]:
         """Per-entry sampling range in z for multistart (None: unbounded)."""
@@ -319,7 +337,7 @@ class ParameterMap:
         """Per entry: label, unit, value (factor or field value), the nominal value and
         ``at_bound`` ("lower"/"upper" within :data:`BOUND_FRACTION` of the transformed range)."""
         z = np.asarray(z, float)
-        vals = np.asarray(self.flat_values(jnp.asarray(z)))
+        vals = np.asarray(self.compiled("flat_values")(jnp.asarray(z)))
         out, k = [], 0
         for g in self.groups:
             nominal = g.start_value(self.nominal)

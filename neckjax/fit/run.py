@@ -117,7 +117,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
                                span=cfg["uncertainty"]["profile_span"], log=log))
 
     t_unc = time.perf_counter() - t_unc
-    fitted = pmap.params(jnp.asarray(z_hat))
+    fitted = pmap.compiled("params")(jnp.asarray(z_hat))
     save_params(fitted, out / "params.json", run=_run_block(cfg, fitted))
     desc = pmap.describe(z_hat)
     rows = []
@@ -182,7 +182,7 @@ def run_fit(cfg, out_dir, *, profile=(), progress=True, log=print, max_steps=Non
     losses = np.array([r.loss for r in results])
     spread = {}
     if len(results) > 1:
-        Z = np.array([np.asarray(pmap.flat_values(jnp.asarray(r.z))) for r in results])
+        Z = np.array([np.asarray(pmap.compiled("flat_values")(jnp.asarray(r.z))) for r in results])
         good = losses <= losses.min() * 1.01 + 1e-12
         spread = {"loss_min": float(losses.min()), "loss_median": float(np.median(losses)),
                   "loss_max": float(losses.max()),
@@ -266,7 +266,7 @@ def _write_values(path, nominal, fitted):
 def _static_rms(problem, z0, z_hat):
     rows = []
     for z_label, z in (("before", z0), ("after", z_hat)):
-        params = problem.pmap.params(jnp.asarray(z))
+        params = problem.pmap.compiled("params")(jnp.asarray(z))
         for i, c in enumerate(problem.curves):
             err = np.asarray(problem.model_angle(params, c, jnp.asarray(c.moment))) - c.angle
             rms = float(np.sqrt(np.mean(err ** 2)) * 180 / math.pi)
@@ -316,7 +316,7 @@ def _plot_static(problem, z0, z_hat, out):
         ax.errorbar(c.moment, np.rad2deg(c.angle), yerr=np.rad2deg(c.scale), fmt="o", color="k",
                     ms=3, label="Nightingale 2007 (avg ± half corridor)")
         for label, z, style in (("thesis", z0, "--"), ("fitted", z_hat, "-")):
-            p = problem.pmap.params(jnp.asarray(z))
+            p = problem.pmap.compiled("params")(jnp.asarray(z))
             ax.plot(Mg, np.rad2deg(np.asarray(problem.model_angle(p, c, jnp.asarray(Mg)))), style,
                     label=label)
         ax.set_title(f"{c.level} {c.branch}")

@@ -57,7 +57,8 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
     f = problem._data_residuals
     J_d, r_d = lenient(jax.jit(jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)))(z)
     J_d, r_d = np.asarray(J_d), np.asarray(r_d)
-    J_p = np.asarray(jax.jacfwd(pmap.prior_residuals)(z)) if pmap.n_prior else np.zeros((0, z.size))
+    J_p = (np.asarray(pmap.compiled("prior_jacobian")(z)) if pmap.n_prior
+           else np.zeros((0, z.size)))
     n, p = r_d.size, z.size
     s2 = float(np.sum(r_d ** 2) / max(n - p, 1))
     rho = min(max(_lag1(problem, r_d), 0.0), 0.98)
@@ -80,7 +81,7 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
         se_z = np.where(np.abs(V[:, j]) > 1e-3, np.inf, se_z)
         se_z_iid = np.where(np.abs(V[:, j]) > 1e-3, np.inf, se_z_iid)
     dv = pmap.value_jacobian(z)
-    v = np.asarray(pmap.flat_values(z))
+    v = np.asarray(pmap.compiled("flat_values")(z))
     d = np.sqrt(np.clip(np.diag(C), 1e-300, None))
     corr = C / np.outer(d, d)
     labels = pmap.labels
@@ -90,7 +91,7 @@ def analyse(problem, z, *, poor: float = 0.5) -> dict:
         for sgn in (-1, 1):
             zi = np.asarray(z).copy()
             zi[i] = zi[i] + sgn * Z95 * se_z[i] if np.isfinite(se_z[i]) else np.nan
-            lo_hi.append(float(np.asarray(pmap.flat_values(jnp.asarray(zi)))[i])
+            lo_hi.append(float(np.asarray(pmap.compiled("flat_values")(jnp.asarray(zi)))[i])
                          if np.isfinite(zi[i]) else (-np.inf if sgn < 0 else np.inf))
         rows.append({"name": lab, "value": float(v[i]), "se": float(abs(dv[i]) * se_z[i]),
                      "se_iid": float(abs(dv[i]) * se_z_iid[i]), "se_z": float(se_z[i]),
@@ -176,7 +177,7 @@ def profile(problem, z_hat, name: str, *, se_z: float, s2_eff: float, points: in
     for zk in grid:
         res = stepper.run(0, rest0, args=jnp.asarray(zk))
         full = np.insert(np.asarray(res.z), k, zk)
-        val = float(np.asarray(problem.pmap.flat_values(jnp.asarray(full)))[k])
+        val = float(np.asarray(problem.pmap.compiled("flat_values")(jnp.asarray(full)))[k])
         d = 2.0 * (res.loss - loss_hat) / s2_eff
         rows.append({"z": float(zk), "value": val, "loss": res.loss, "delta_chi2": d})
         if log:
