@@ -344,3 +344,46 @@ def test_nbdl_subject_problem_vmap_equals_loop():
     t, y = ch.subjects[list(ch.subject_ids).index(sp.subjects[2])]
     tg = sp.targets[0]
     np.testing.assert_allclose(sp.data.y[2, sp.data.channel == 0], np.interp(tg.t, t, y))
+
+
+def test_a_random_effect_the_data_cannot_support_is_flagged():
+    """Each reason of ``mixed_run.supported``: ω below omega_min, SE(log ω) undetermined or above
+    rse_max, and shrinkage above shrinkage_max. The last one is what a third NBDL random effect
+    (the maximum extension moment) showed: ω 1.64 with shrinkage 0.92 passed the first two."""
+    from types import SimpleNamespace
+
+    from neckjax.fit.mixed_run import supported
+
+    fit = SimpleNamespace(theta=np.log([0.12, 0.01, 0.3, 0.3, 1.64]),
+                          cov_theta=np.diag([0.05, 0.05, np.nan, 2.0, 0.1]))
+    shrink = np.array([-0.07, 0.0, 0.1, 0.1, 0.92])
+    flags = supported(fit, list("abcde"), shrink, omega_min=0.02, rse_max=1.0, shrinkage_max=0.5)
+    reasons = [f["reason"] for f in flags]
+    assert reasons[0] == ""
+    assert "omega_min" in reasons[1]
+    assert "undetermined" in reasons[2]
+    assert "rse_max" in reasons[3]
+    assert "shrinkage 0.92 > shrinkage_max 0.5" in reasons[4]
+    assert [f["shrinkage"] for f in flags] == pytest.approx(shrink)
+    # a NaN shrinkage (one subject) is not a pass
+    assert supported(fit, list("abcde"), np.full(5, np.nan), omega_min=0.02, rse_max=1.0,
+                     shrinkage_max=0.5)[0]["reason"].startswith("shrinkage nan")
+
+
+def test_shrinkage_max_is_a_checked_key_left_out_of_the_hash_at_its_default(tmp_path):
+    """A file that does not set the new key keeps its hash; setting it otherwise changes the hash;
+    a value outside [0, 1] names the key."""
+    from neckjax.fit.mixed_problem import load_mixed
+
+    def load(name, **repl):
+        (tmp_path / name).mkdir()
+        return load_mixed(_write(tmp_path / name, _mixed_text(**repl)))
+
+    base = load("a")
+    assert base.mixed["shrinkage_max"] == 0.5
+    same = load("b", **{"seed = 0": "seed = 0\nshrinkage_max = 0.5"})
+    assert same.hash == base.hash
+    other = load("c", **{"seed = 0": "seed = 0\nshrinkage_max = 0.3"})
+    assert other.hash != base.hash and other.mixed["shrinkage_max"] == 0.3
+    with pytest.raises(ValueError, match="mixed.shrinkage_max"):
+        load("d", **{"seed = 0": "seed = 0\nshrinkage_max = 1.5"})

@@ -20,6 +20,9 @@ experiments all use ``inputs = "subjects"``, plus a ``[mixed]`` table:
 ``drop_unsupported``  refit without the random effects the data cannot support (default true)
 ``omega_min``         ω below this (z units) is "not supported" (default 0.02)
 ``rse_max``           SE(log ω) above this is "not supported" (default 1.0: ω within a factor e)
+``shrinkage_max``     EBE shrinkage 1 − SD(b̂)/ω above this is "not supported" (default 0.5: the
+                      individual estimates keep less than half of the between-subject spread;
+                      Savic & Karlsson 2009)
 ``vpc_subjects``      virtual subjects of the predictive check (default 1000), ``seed`` (0)
 ``posterior_draws``   draws of the population parameters from their approximate posterior
                       written to the population file (default 200)
@@ -57,6 +60,8 @@ MIXED_SPECS = {
     "drop_unsupported": Spec("bool", default=True),
     "omega_min": _positive(0.02, "omega below this (z units) is not supported"),
     "rse_max": _positive(1.0, "SE(log omega) above this is not supported"),
+    "shrinkage_max": Spec("float", default=0.5, lo=0.0, hi=1.0,
+                          help="EBE shrinkage above this is not supported"),
     "vpc_subjects": Spec("int", default=1000, lo=1),
     "seed": Spec("int", default=0, lo=0),
     "posterior_draws": Spec("int", default=200, lo=1),
@@ -65,6 +70,7 @@ MIXED_SPECS = {
     "pnls_rtol": _positive(1e-6, "a PNLS stage ends when a step gains less than this fraction"),
 }  # fmt: skip
 MIXED_DEFAULTS = {k: s.default for k, s in MIXED_SPECS.items()}
+_LATER_KEYS = ("shrinkage_max",)
 
 
 class MixedConfig:
@@ -125,7 +131,10 @@ def load_mixed(path_or_name, *, run: dict | None = None, edit=None) -> MixedConf
             raise _err(src, f"experiments[{i}].inputs", "a mixed fit needs inputs = 'subjects' "
                        "(each subject's own input and own response)")
     _check_random(src, fit, m["random"])
-    digest = hashlib.sha256((fit.hash + json.dumps(m, sort_keys=True)).encode()).hexdigest()[:16]
+    # keys added after files were written count only when set otherwise (the hash of a file that
+    # does not set them stays the same)
+    hashed = {k: v for k, v in m.items() if not (k in _LATER_KEYS and v == MIXED_DEFAULTS[k])}
+    digest = hashlib.sha256((fit.hash + json.dumps(hashed, sort_keys=True)).encode()).hexdigest()[:16]
     return MixedConfig(fit, m, src, digest)
 
 

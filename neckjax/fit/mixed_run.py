@@ -38,13 +38,16 @@ Z95 = 1.959963984540054
 SE_Z_UNDETERMINED = 3.0
 
 
-def supported(fit, vp, labels, *, omega_min, rse_max) -> list[dict]:
-    """Identifiability of each random effect: ω, SE(log ω) and a reason it is not supported
-    ("" if it is): ω below ``omega_min`` (z units), or SE(log ω) above ``rse_max`` / undetermined."""
+def supported(fit, labels, shrink, *, omega_min, rse_max, shrinkage_max) -> list[dict]:
+    """Identifiability of each random effect: ω, SE(log ω), shrinkage and a reason it is not
+    supported ("" if it is): ω below ``omega_min`` (z units), SE(log ω) above ``rse_max`` or
+    undetermined, or the EBEs' shrinkage ``shrink[j]`` above ``shrinkage_max`` (the subjects'
+    data do not tell their values apart, however large ω comes out)."""
     out = []
     for j, lab in enumerate(labels):
         omega = math.exp(float(fit.theta[j]))
         se = math.sqrt(fit.cov_theta[j, j]) if np.isfinite(fit.cov_theta[j, j]) else math.nan
+        sh = float(shrink[j])
         why = ""
         if omega < omega_min:
             why = f"omega {omega:.3g} < omega_min {omega_min:g}: no between-subject variation seen"
@@ -52,7 +55,11 @@ def supported(fit, vp, labels, *, omega_min, rse_max) -> list[dict]:
             why = "SE(log omega) undetermined (singular information)"
         elif se > rse_max:
             why = f"SE(log omega) {se:.3g} > rse_max {rse_max:g}"
-        out.append({"name": lab, "omega": omega, "se_log_omega": se, "reason": why})
+        elif not sh <= shrinkage_max:
+            why = (f"shrinkage {sh:.2f} > shrinkage_max {shrinkage_max:g}: the subjects' data do "
+                   "not determine their own values")
+        out.append({"name": lab, "omega": omega, "se_log_omega": se, "shrinkage": sh,
+                    "reason": why})
     return out
 
 
@@ -98,8 +105,8 @@ def run_mixed(cfg, out_dir, *, log=print) -> dict:
     while True:
         vp = VarParams(len(random), len(sp.data.channels), cfg.mixed["covariance"] == "full",
                        cfg.mixed["residual"] == "ar1")
-        flags = supported(fit, vp, random, omega_min=cfg.mixed["omega_min"],
-                          rse_max=cfg.mixed["rse_max"])
+        flags = supported(fit, random, shrinkage(fit, vp), omega_min=cfg.mixed["omega_min"],
+                          rse_max=cfg.mixed["rse_max"], shrinkage_max=cfg.mixed["shrinkage_max"])
         bad = [f for f in flags if f["reason"]]
         if not (cfg.mixed["drop_unsupported"] and bad and len(bad) < len(random)):
             break
