@@ -208,8 +208,9 @@ def _population(sp, cfg, fit, vp, ridx, random, flags, dropped, shrink) -> dict:
     entries = [lab for g in pmap.groups for lab in g.labels()]
     fixed = []
     for k, (d, g) in enumerate(zip(desc, groups)):
-        lo, hi = (np.asarray(pmap.compiled("flat_values")(jnp.asarray(fit.beta + s * Z95 * se_z[k]
-                                                          * np.eye(len(desc))[k])))[k]
+        values = pmap.compiled("flat_values")
+        lo, hi = (np.asarray(values(jnp.asarray(fit.beta + s * Z95 * se_z[k]
+                                                * np.eye(len(desc))[k])))[k]
                   for s in (-1.0, 1.0))
         dv = float(pmap.value_jacobian(fit.beta)[k])
         fixed.append({"name": entries[k], "field": g.name, "joints": list(g.joints),

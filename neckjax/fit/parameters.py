@@ -282,7 +282,7 @@ class ParameterMap:
         """The method ``name`` (``params``, ``flat_values``, ``prior_jacobian``) as one compiled
         program, kept per map. Called on concrete values operation by operation, each of its JAX
         operations compiles a small program of its own in every process (tens of ms each, some
-        sixty in a fit's reports); inside a trace it is inlined like the method itself."""
+        forty in a fit's reports); inside a trace it is inlined like the method itself."""
         fn = self._compiled.get(name)
         if fn is None:
             fn = self._compiled[name] = jax.jit(getattr(self, name))
