@@ -456,3 +456,27 @@ def test_subject_check_on_the_report_program_equals_its_own_solves():
     with pytest.raises(ValueError, match="do not include the check grid"):
         nbdl_subject_check(params, dt=0.0012, simulate=lambda p, pulse: prob.report_response(
             p, fe, pulse=pulse))
+
+
+def test_parameter_map_compiled_equals_its_methods():
+    """``ParameterMap.compiled(name)``: one program per method and map, the same numbers as the
+    method evaluated operation by operation (to round-off), and the Jacobians it serves match
+    central differences."""
+    p0 = neckjax.sagittal()
+    pm = ParameterMap(p0, [FreeParameter("A_ext", prior_sd=1.0),
+                           FreeParameter("lim_flex", bounds=(0.5, 2.0)),
+                           FreeParameter("c_rot", prior_sd=0.5)])
+    z = jnp.asarray(pm.z0() + np.array([0.3, -0.4, 0.2]))
+    assert pm.compiled("flat_values") is pm.compiled("flat_values")
+    np.testing.assert_allclose(pm.compiled("flat_values")(z), pm.flat_values(z), rtol=1e-15)
+    a, b = pm.compiled("params")(z), pm.params(z)
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_allclose(x, y, rtol=1e-15)
+    h = 1e-6
+    e = np.eye(z.size) * h
+    fd_v = np.array([(pm.flat_values(z + e[i]) - pm.flat_values(z - e[i]))[i] / (2 * h)
+                     for i in range(z.size)])
+    np.testing.assert_allclose(pm.value_jacobian(z), fd_v, rtol=1e-7)
+    fd_p = np.stack([(pm.prior_residuals(z + e[i]) - pm.prior_residuals(z - e[i])) / (2 * h)
+                     for i in range(z.size)], axis=1)
+    np.testing.assert_allclose(pm.compiled("prior_jacobian")(z), fd_p, rtol=1e-7, atol=1e-9)
