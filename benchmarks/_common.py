@@ -1,9 +1,11 @@
-"""Helpers the benchmarks share: timing one jitted program from a cold start, and writing a
-results file."""
+"""Helpers the benchmarks share: timing one jitted program from a cold start, the environment of
+a command run as a fresh process, the git revision, and writing a results file."""
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
 import time
 from pathlib import Path
 
@@ -40,3 +42,22 @@ def write_results(text: str, out: Path | None) -> None:
         from neckjax.core.atomic import write_text
 
         write_text(out, text)
+
+
+def fresh_process_env(tree: Path, cache: Path) -> dict:
+    """Environment for ``python -m neckjax ...`` from the checkout ``tree`` with its own cache
+    folder ``cache`` (``XDG_CACHE_HOME``: compiled programs and executables of other runs are not
+    reused) and no plot window."""
+    env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache), MPLBACKEND="Agg")
+    for k in ("NECKJAX_COMPILE_CACHE", "NECKJAX_NO_COMPILE_CACHE"):
+        env.pop(k, None)
+    return env
+
+
+def git_revision(where: Path) -> str:
+    """Short commit of the checkout at ``where`` ("unknown" outside git)."""
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=where, text=True,
+                              capture_output=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"

@@ -29,15 +29,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _common import fresh_process_env, git_revision, write_results  # noqa: E402  (benchmarks/)
+
 PY = sys.executable
-
-
-def _git() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
-                              capture_output=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main(argv=None) -> int:
@@ -46,9 +41,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="results markdown (default: stdout)")
     a = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="neckjax-bench-mixed-"))
-    env = dict(os.environ, XDG_CACHE_HOME=str(work / "cache"), MPLBACKEND="Agg")
-    for k in ("NECKJAX_COMPILE_CACHE", "NECKJAX_NO_COMPILE_CACHE"):
-        env.pop(k, None)
+    env = fresh_process_env(ROOT, work / "cache")
     out = work / "fit"
     t = time.perf_counter()
     rc = subprocess.run([PY, "-m", "neckjax", "fit", a.config, "--out", str(out)], env=env,
@@ -65,7 +58,7 @@ def main(argv=None) -> int:
     channels = list(pop["coverage"])
     lines = [
         "# Mixed-effects fit: the shipped NBDL run (benchmarks/bench_mixed.py)", "",
-        f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} at git {_git()}: "
+        f"Run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())} at git {git_revision(ROOT)}: "
         f"`python -m neckjax fit {Path(a.config).name}` (config hash {s['config_hash']}), one "
         "fresh process with an empty cache folder.", "",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs; load "
@@ -96,11 +89,7 @@ def main(argv=None) -> int:
     for r in pop["random_effects"]:
         lines.append(f"| {r['name']} | {r['distribution']} | {r['omega']:.3f} | "
                      f"{r['se_omega']:.3f} | {r['shrinkage']:.2f} |")
-    text = "\n".join(lines) + "\n"
-    if a.out:
-        a.out.write_text(text)
-    else:
-        print(text)
+    write_results("\n".join(lines) + "\n", a.out)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 

@@ -60,6 +60,7 @@ import scipy  # noqa: E402
 from scipy.integrate import BDF, LSODA, Radau, solve_ivp  # noqa: E402
 
 import neckjax  # noqa: E402
+from _common import git_revision  # noqa: E402  (benchmarks/)
 from neckjax.simulation import simulate as nj_solve  # noqa: E402
 from neckjax.model.params import sagittal  # noqa: E402
 from neckjax.simulation.cases import builtin  # noqa: E402
@@ -415,10 +416,7 @@ def machine_info():
                 break
     except OSError:
         pass
-    try:
-        rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=HERE).stdout.strip()
-    except OSError:
-        rev = "?"
+    rev = git_revision(HERE)
     return {
         "CPU": cpu,
         "cores visible": os.cpu_count(),

@@ -31,6 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import fresh_process_env, write_results  # noqa: E402  (benchmarks/)
+
 PY = sys.executable
 
 
@@ -44,13 +47,6 @@ def timed(cmd, env, cwd) -> tuple[float, float, int]:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu, rc
-
-
-def env_for(tree: Path, cache: Path) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), XDG_CACHE_HOME=str(cache), MPLBACKEND="Agg")
-    for k in ("NECKJAX_COMPILE_CACHE", "NECKJAX_NO_COMPILE_CACHE"):
-        env.pop(k, None)
-    return env
 
 
 def main(argv=None) -> int:
@@ -68,7 +64,7 @@ def main(argv=None) -> int:
     trees = [t.resolve() for t in a.tree]
 
     def run(label, tree, cmd, cache):
-        wall, cpu, rc = timed(cmd, env_for(tree, cache), tree)
+        wall, cpu, rc = timed(cmd, fresh_process_env(tree, cache), tree)
         rows.append((tree.name or str(tree), label, wall, cpu, rc))
         print(f"{tree}: {label}: {wall:.2f} s wall, {cpu:.2f} s CPU, rc {rc}", file=sys.stderr,
               flush=True)  # fmt: skip
@@ -114,11 +110,7 @@ def main(argv=None) -> int:
              "| tree | command | wall [s] | CPU [s] | exit |", "|---|---|---:|---:|---:|"]  # fmt: skip
     for tree, label, wall, cpu, rc in rows:
         lines.append(f"| {tree} | {label} | {wall:.2f} | {cpu:.2f} | {rc} |")
-    text = "\n".join(lines) + "\n"
-    if a.out:
-        a.out.write_text(text)
-    else:
-        print(text)
+    write_results("\n".join(lines) + "\n", a.out)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 
