@@ -162,3 +162,33 @@ def test_a_program_that_cannot_be_serialized_runs_from_memory(cache):
     np.testing.assert_array_equal(a, b)
     assert list(cache.glob("*.bin")) == []  # nothing written, nothing half-written
     assert E.COUNTS["_with_callback"] == {"compiled": 1, "loaded": 0}
+
+
+@eqx.filter_jit
+def _checked(x):
+    """A jitted function with an equinox runtime check, as diffrax's and lineax's solves are."""
+    return jnp.sqrt(eqx.error_if(x, x < 0, "negative"))
+
+
+def _calls_checked(x):
+    return _checked(x) * 2.0
+
+
+def test_a_nan_mode_program_is_not_handed_an_earlier_raising_trace(cache):
+    """JAX's trace cache is not keyed on equinox's error mode: once ``_checked`` ran with raising
+    checks (a host callback), a program traced under ``lenient_errors`` would reuse that jaxpr,
+    callback included, and could neither be written nor behave as its key says (NaN, no raise)."""
+    from neckjax.core.errors import lenient_errors
+
+    _checked(jnp.asarray(X))  # traced with the default (raising) checks
+    with pytest.raises(Exception, match="negative"):
+        _checked(-jnp.asarray(X))
+    with lenient_errors():
+        out = E.call(_calls_checked, -X)
+    assert len(list(cache.glob("_calls_checked-*.bin"))) == 1
+    assert np.all(np.isnan(np.asarray(out)))  # the NaN-mode check, not the raising one
+    E.clear_memory()
+    with lenient_errors():
+        again = E.call(_calls_checked, X)
+    assert E.COUNTS["_calls_checked"] == {"compiled": 1, "loaded": 1}
+    np.testing.assert_allclose(again, 2.0 * np.sqrt(X), rtol=1e-15)

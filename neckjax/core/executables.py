@@ -26,6 +26,11 @@ could change without its name changing, so it is refused); arguments whose stati
 an object address (``0x...``) cannot be keyed and run through ``equinox.filter_jit`` instead, as does
 everything when the cache is off (``NECKJAX_COMPILE_CACHE=0``) or a leaf is a tracer. ``COUNTS``
 counts compilations and loads per function (tests).
+
+Equinox's error mode (raise, or NaN under :func:`neckjax.core.errors.lenient_errors`) is read while
+tracing, and JAX's trace cache is not keyed on it; a NaN-mode program that would still call back
+into Python (an inner jitted solve traced earlier with raising checks) is traced afresh after
+``jax.clear_caches()``, so that it holds the checks its key names and can be written.
 """
 
 from __future__ import annotations
@@ -227,11 +232,37 @@ def _compile(fun, dyn, static, compiler_options, fresh=False):
 
     program.__name__ = getattr(fun, "__name__", "program")
     lowered = jax.jit(program, compiler_options=compiler_options).lower(dyn)
+    if _checks_as_nan() and _has_host_callback(lowered):
+        # equinox reads its error mode while tracing, but JAX's trace cache is not keyed on it: a
+        # jitted function inside (diffrax's solve, lineax's solves) traced earlier in this process
+        # with raising checks hands its jaxpr, host callbacks included, to this NaN-mode trace.
+        # The program would then neither match its key nor serialize; trace it afresh once.
+        jax.clear_caches()
+        box.clear()
+        lowered = jax.jit(program, compiler_options=compiler_options).lower(dyn)
     with _without_jax_cache() if fresh else contextlib.nullcontext():
         compiled = lowered.compile()
     name = program.__name__
     COUNTS.setdefault(name, {"compiled": 0, "loaded": 0})["compiled"] += 1
     return compiled, box[-1]
+
+
+def _has_host_callback(lowered) -> bool:
+    """The lowered program calls back into Python (jaxlib 0.10 lists the callbacks it keeps alive;
+    otherwise the custom call they lower to on CPU is looked for in the program text)."""
+    try:
+        return bool(lowered._lowering.compile_args["host_callbacks"])
+    except (AttributeError, KeyError, TypeError):  # pragma: no cover - another jax layout
+        return "python_cpu_callback" in lowered.as_text()
+
+
+def _checks_as_nan() -> bool:
+    """Equinox's runtime checks are traced as NaN (:func:`neckjax.core.errors.lenient_errors`)."""
+    try:
+        import equinox._errors as ee
+    except ImportError:  # pragma: no cover
+        return False
+    return getattr(ee, "EQX_ON_ERROR", None) == "nan"
 
 
 @contextlib.contextmanager
