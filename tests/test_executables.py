@@ -187,8 +187,27 @@ def test_a_nan_mode_program_is_not_handed_an_earlier_raising_trace(cache):
         out = E.call(_calls_checked, -X)
     assert len(list(cache.glob("_calls_checked-*.bin"))) == 1
     assert np.all(np.isnan(np.asarray(out)))  # the NaN-mode check, not the raising one
+    # kept apart by lenient_errors' own trace context, not by clearing the process's caches
+    assert E.COUNTS["_calls_checked"].get("retraced", 0) == 0
+    with pytest.raises(Exception, match="negative"):  # and the raising trace is still raising
+        _checked(-jnp.asarray(X))
     E.clear_memory()
     with lenient_errors():
         again = E.call(_calls_checked, X)
     assert E.COUNTS["_calls_checked"] == {"compiled": 1, "loaded": 1}
     np.testing.assert_allclose(again, 2.0 * np.sqrt(X), rtol=1e-15)
+
+
+def test_a_nan_mode_program_holding_callbacks_is_traced_afresh(cache, monkeypatch):
+    """The backstop, where lenient_errors' separate trace context is missing: a NaN-mode program
+    that still holds a host callback is traced again after the caches are cleared."""
+    from neckjax.core import errors
+    from neckjax.core.errors import lenient_errors
+
+    monkeypatch.setattr(errors, "_own_trace_context", lambda: __import__("contextlib").nullcontext())
+    _checked(jnp.asarray(X) + 1.0)  # raising checks, in the default trace context
+    with lenient_errors():
+        out = E.call(_calls_checked, -X - 1.0)
+    assert E.COUNTS["_calls_checked"]["retraced"] == 1
+    assert len(list(cache.glob("_calls_checked-*.bin"))) == 1
+    assert np.all(np.isnan(np.asarray(out)))

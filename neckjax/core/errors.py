@@ -15,6 +15,11 @@ def lenient_errors():
     although the solve itself succeeds. With this mode the discarded tangent is NaN and never reaches
     the saved outputs. Applied only while our fit functions are traced (equinox reads the mode at
     trace time); elsewhere the user's setting is untouched.
+
+    Equinox reads the mode while tracing, but JAX's trace cache is not keyed on it: an inner jitted
+    function (diffrax's solve, lineax's solves) traced in one mode would be handed, checks and
+    all, to a trace in the other. So the block also runs in a trace context of its own
+    (:func:`_own_trace_context`).
     """
     try:
         import equinox._errors as ee
@@ -24,6 +29,32 @@ def lenient_errors():
     old = getattr(ee, "EQX_ON_ERROR", None)
     ee.EQX_ON_ERROR = "nan"
     try:
-        yield
+        with _own_trace_context():
+            yield
     finally:
         ee.EQX_ON_ERROR = old
+
+
+#: a regular expression that matches nothing (an empty negative lookahead), named for the mode
+_NAN_MODE = "(?!)neckjax-equinox-checks-as-nan"
+
+
+def _own_trace_context():
+    """A JAX trace context apart from the default one, changing nothing that is computed.
+
+    JAX keys its trace caches on the options it marks as part of the trace context; of those,
+    ``jax_hlo_source_file_canonicalization_regex`` only edits the source-file names in the HLO
+    metadata. Adding an alternative that never matches leaves every name (and the user's own
+    pattern, if any) as it was while giving the NaN-mode traces cache entries of their own.
+    Where this JAX lacks the option, nothing is changed (``neckjax.core.executables`` still
+    traces afresh a NaN-mode program that holds host callbacks)."""
+    try:
+        from jax._src import config as jc
+
+        state = jc.hlo_source_file_canonicalization_regex
+        user = state.value
+    except (ImportError, AttributeError):  # pragma: no cover - another jax layout
+        return contextlib.nullcontext()
+    if user and _NAN_MODE in user:  # nested: already apart
+        return contextlib.nullcontext()
+    return state(_NAN_MODE if not user else f"(?:{user})|{_NAN_MODE}")

@@ -28,9 +28,11 @@ everything when the cache is off (``NECKJAX_COMPILE_CACHE=0``) or a leaf is a tr
 counts compilations and loads per function (tests).
 
 Equinox's error mode (raise, or NaN under :func:`neckjax.core.errors.lenient_errors`) is read while
-tracing, and JAX's trace cache is not keyed on it; a NaN-mode program that would still call back
-into Python (an inner jitted solve traced earlier with raising checks) is traced afresh after
-``jax.clear_caches()``, so that it holds the checks its key names and can be written.
+tracing, and JAX's trace cache is not keyed on it; ``lenient_errors`` gives its traces a trace
+context of their own. Should a NaN-mode program still call back into Python (an inner jitted solve
+traced earlier with raising checks, on a JAX where that separation is missing), it is traced
+afresh after ``jax.clear_caches()`` (``COUNTS[name]["retraced"]``), so that it holds the checks
+its key names and can be written.
 """
 
 from __future__ import annotations
@@ -238,6 +240,8 @@ def _compile(fun, dyn, static, compiler_options, fresh=False):
         # with raising checks hands its jaxpr, host callbacks included, to this NaN-mode trace.
         # The program would then neither match its key nor serialize; trace it afresh once.
         jax.clear_caches()
+        COUNTS.setdefault(program.__name__, {"compiled": 0, "loaded": 0})
+        COUNTS[program.__name__]["retraced"] = COUNTS[program.__name__].get("retraced", 0) + 1
         box.clear()
         lowered = jax.jit(program, compiler_options=compiler_options).lower(dyn)
     with _without_jax_cache() if fresh else contextlib.nullcontext():
