@@ -211,3 +211,24 @@ def test_a_nan_mode_program_holding_callbacks_is_traced_afresh(cache, monkeypatc
     assert E.COUNTS["_calls_checked"]["retraced"] == 1
     assert len(list(cache.glob("_calls_checked-*.bin"))) == 1
     assert np.all(np.isnan(np.asarray(out)))
+
+
+@eqx.filter_jit
+def _checked_too(x):
+    return jnp.log(eqx.error_if(x, x <= 0, "not positive"))
+
+
+def _calls_checked_too(x):
+    return _checked_too(x) + 1.0
+
+
+def test_a_raising_trace_is_not_handed_an_earlier_nan_mode_one(cache):
+    """The other direction: ``_checked_too`` traced first inside a NaN-mode program, a program
+    traced afterwards with the default checks (as a user's ``jax.jit`` around ``simulate``) still
+    raises."""
+    from neckjax.core.errors import lenient_errors
+
+    with lenient_errors():
+        assert np.all(np.isnan(np.asarray(E.call(_calls_checked_too, -X))))
+    with pytest.raises(Exception, match="not positive"):
+        jax.jit(_calls_checked_too)(-jnp.asarray(X))

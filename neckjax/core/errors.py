@@ -17,9 +17,12 @@ def lenient_errors():
     trace time); elsewhere the user's setting is untouched.
 
     Equinox reads the mode while tracing, but JAX's trace cache is not keyed on it: an inner jitted
-    function (diffrax's solve, lineax's solves) traced in one mode would be handed, checks and
-    all, to a trace in the other. So the block also runs in a trace context of its own
-    (:func:`_own_trace_context`).
+    function (diffrax's solve, lineax's solves) traced inside a program in one mode would be
+    handed, checks and all, to a program traced in the other. So the block also runs in a trace
+    context of its own (:func:`_own_trace_context`). This separates the jaxprs of functions
+    called inside a trace, not the compiled executable of a jitted function called at top level
+    (JAX's dispatch cache is keyed otherwise): neckjax's own NaN-mode calls go through fresh
+    programs (:mod:`neckjax.core.executables`).
     """
     try:
         import equinox._errors as ee
@@ -42,7 +45,8 @@ _NAN_MODE = "(?!)neckjax-equinox-checks-as-nan"
 def _own_trace_context():
     """A JAX trace context apart from the default one, changing nothing that is computed.
 
-    JAX keys its trace caches on the options it marks as part of the trace context; of those,
+    JAX keys the jaxprs it caches for jitted functions called inside a trace on the options it
+    marks as part of the trace context; of those,
     ``jax_hlo_source_file_canonicalization_regex`` only edits the source-file names in the HLO
     metadata. Adding an alternative that never matches leaves every name (and the user's own
     pattern, if any) as it was while giving the NaN-mode traces cache entries of their own.
