@@ -4,6 +4,7 @@ bits as a fresh compile."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import equinox as eqx
@@ -204,7 +205,7 @@ def test_a_nan_mode_program_holding_callbacks_is_traced_afresh(cache, monkeypatc
     from neckjax.core import errors
     from neckjax.core.errors import lenient_errors
 
-    monkeypatch.setattr(errors, "_own_trace_context", lambda: __import__("contextlib").nullcontext())
+    monkeypatch.setattr(errors, "_own_trace_context", contextlib.nullcontext)
     _checked(jnp.asarray(X) + 1.0)  # raising checks, in the default trace context
     with lenient_errors():
         out = E.call(_calls_checked, -X - 1.0)

@@ -38,6 +38,15 @@ def lenient_errors():
         ee.EQX_ON_ERROR = old
 
 
+def equinox_mode() -> str:
+    """Equinox's error mode as it stands ("raise", "nan", ...; "?" where equinox hides it)."""
+    try:
+        import equinox._errors as ee
+    except ImportError:  # pragma: no cover - layout of another equinox version
+        return "?"
+    return str(getattr(ee, "EQX_ON_ERROR", "?"))
+
+
 #: a regular expression that matches nothing (an empty negative lookahead), named for the mode
 _NAN_MODE = "(?!)neckjax-equinox-checks-as-nan"
 

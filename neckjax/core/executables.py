@@ -158,12 +158,9 @@ def modes() -> str:
     """The process-wide modes read while tracing: float64, equinox's error mode, matmul precision."""
     import jax
 
-    try:
-        import equinox._errors as ee
+    from neckjax.core.errors import equinox_mode
 
-        on_error = getattr(ee, "EQX_ON_ERROR", "?")
-    except ImportError:  # pragma: no cover
-        on_error = "?"
+    on_error = equinox_mode()
     return (f"x64 {bool(jax.config.jax_enable_x64)}\nequinox on_error {on_error}\n"
             f"matmul precision {jax.config.jax_default_matmul_precision}")
 
@@ -224,6 +221,8 @@ def _compile(fun, dyn, static, compiler_options, fresh=False):
     import equinox as eqx
     import jax
 
+    from neckjax.core.errors import equinox_mode
+
     box = []
 
     def program(d):
@@ -234,14 +233,14 @@ def _compile(fun, dyn, static, compiler_options, fresh=False):
 
     program.__name__ = getattr(fun, "__name__", "program")
     lowered = jax.jit(program, compiler_options=compiler_options).lower(dyn)
-    if _checks_as_nan() and _has_host_callback(lowered):
+    if equinox_mode() == "nan" and _has_host_callback(lowered):
         # equinox reads its error mode while tracing, but JAX's trace cache is not keyed on it: a
         # jitted function inside (diffrax's solve, lineax's solves) traced earlier in this process
         # with raising checks hands its jaxpr, host callbacks included, to this NaN-mode trace.
         # The program would then neither match its key nor serialize; trace it afresh once.
         jax.clear_caches()
-        COUNTS.setdefault(program.__name__, {"compiled": 0, "loaded": 0})
-        COUNTS[program.__name__]["retraced"] = COUNTS[program.__name__].get("retraced", 0) + 1
+        c = COUNTS.setdefault(program.__name__, {"compiled": 0, "loaded": 0})
+        c["retraced"] = c.get("retraced", 0) + 1
         box.clear()
         lowered = jax.jit(program, compiler_options=compiler_options).lower(dyn)
     with _without_jax_cache() if fresh else contextlib.nullcontext():
@@ -258,15 +257,6 @@ def _has_host_callback(lowered) -> bool:
         return bool(lowered._lowering.compile_args["host_callbacks"])
     except (AttributeError, KeyError, TypeError):  # pragma: no cover - another jax layout
         return "python_cpu_callback" in lowered.as_text()
-
-
-def _checks_as_nan() -> bool:
-    """Equinox's runtime checks are traced as NaN (:func:`neckjax.core.errors.lenient_errors`)."""
-    try:
-        import equinox._errors as ee
-    except ImportError:  # pragma: no cover
-        return False
-    return getattr(ee, "EQX_ON_ERROR", None) == "nan"
 
 
 @contextlib.contextmanager
