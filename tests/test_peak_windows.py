@@ -14,7 +14,7 @@ import pytest
 
 import neckjax as nj
 from neckjax.metrics import injury, peak_windows
-from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
+from neckjax.model.dynamics import HeadNeck, accelerations_from_rates, initial_state, n_coords
 
 #: the criteria exact to round-off when their peaks lie in windows; the rest within the peak
 #: grid's own resolution (1e-4 relative, tests/test_peak_grid.py): a near-tie of two refined
@@ -78,6 +78,31 @@ def test_estimated_loads_converge_at_their_order():
     assert 14.0 < float(a4 / b4) < 18.0  # 4th order
     assert 3.5 < float(a2 / b2) < 4.5  # 2nd order
     assert float(b4) < 0.05 * float(b2)
+
+
+@pytest.mark.parametrize("model", ["1dof", "2dof"])
+def test_estimated_loads_are_the_loads_of_each_estimate(model):
+    # estimated_loads evaluates both estimates from one kinematics per sample, in blocks of
+    # samples (a loop, so that XLA keeps the loads in memory): the same numbers as evaluating
+    # loads_given_accelerations on each estimate's accelerations separately
+    p = nj.sagittal()
+    field = HeadNeck(p, nj.builtin("rear-32kmh").pulse, model=model)
+    n = n_coords(model)
+    n_t = peak_windows._BLOCK + 7  # a full block and a remainder
+    t = jnp.linspace(0.0, 0.1, n_t)
+    rng = np.random.default_rng(3)
+    y = jnp.zeros((n_t, initial_state(model).size))
+    y = y.at[:, :n].set(0.05 * jnp.sin(30.0 * t)[:, None] * jnp.asarray(rng.uniform(-1, 1, n)))
+    y = y.at[:, n : 2 * n].set(1.5 * jnp.cos(30.0 * t)[:, None] * jnp.asarray(rng.uniform(-1, 1, n)))
+    r = type("R", (), {"field": field, "fine_t": t, "fine_y": y})()
+    got = jax.jit(lambda: peak_windows.estimated_loads(r))()
+    fourth, second = peak_windows._rate_derivatives(y[:, n : 2 * n], t[1] - t[0])
+    for est, dv in zip(got, (fourth, second)):
+        qdd = accelerations_from_rates(dv, model)
+        want = peak_windows._load_samples(t, jax.vmap(field.loads_given_accelerations)(t, y, qdd))
+        for k in ("oc_acc", "oc_vel", "oc_fx", "oc_fz", "oc_my"):
+            np.testing.assert_allclose(np.asarray(getattr(est, k)), np.asarray(getattr(want, k)),
+                                       rtol=1e-12, atol=1e-9, err_msg=k)
 
 
 def test_candidates_are_the_largest_local_maxima():

@@ -150,7 +150,12 @@ def nic_relative(response, *, direction: str = "rear"):
     if direction not in ("rear", "front"):
         raise ValueError(f"direction must be 'rear' or 'front', got {direction!r}")
     s = -1.0 if direction == "rear" else 1.0
-    return s * response.points_acc[..., OC_ROW, 0], s * response.points_vel[..., OC_ROW, 0]
+    acc = getattr(response, "oc_acc", None)  # peak_windows.LoadSamples: that row alone
+    if acc is None:
+        acc, vel = response.points_acc[..., OC_ROW, :], response.points_vel[..., OC_ROW, :]
+    else:
+        vel = response.oc_vel
+    return s * acc[..., 0], s * vel[..., 0]
 
 
 def nic(response, *, window=(0.0, 0.150), direction: str = "rear", temperature: float | None = None):

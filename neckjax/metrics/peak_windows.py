@@ -41,14 +41,16 @@ from neckjax.model.dynamics import accelerations_from_rates, n_coords
 PER_SERIES = 3
 #: peak-grid samples either side of a candidate in its window
 HALF = 4
+#: samples per block of the estimated loads (:func:`estimated_loads`)
+_BLOCK = 2048
 
 
 class LoadSamples(eqx.Module):
     """The outputs the load criteria read, at some peak-grid times (leading axes: windows)."""
 
     t: jax.Array  # [s]
-    points_acc: jax.Array  # (..., 9, 2) [m/s^2]
-    points_vel: jax.Array  # (..., 9, 2) [m/s]
+    oc_acc: jax.Array  # (..., 2) [m/s^2] occipital condyles (Response.points_acc row OC_ROW)
+    oc_vel: jax.Array  # (..., 2) [m/s] relative to T1, lab axes (what NIC reads)
     oc_fx: jax.Array  # [N]
     oc_fz: jax.Array  # [N]
     oc_my: jax.Array  # [N m]
@@ -73,10 +75,16 @@ def state_samples(response) -> StateSamples:
                         head_x_t1=head[:, 0] - head[0, 0])  # fmt: skip
 
 
+def _load_fields(out) -> dict:
+    """The fields of :class:`LoadSamples` (all but ``t``) from an outputs dictionary ``out``."""
+    return dict(oc_acc=out["points_acc"][..., injury.OC_ROW, :],
+                oc_vel=out["points_vel"][..., injury.OC_ROW, :],
+                oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"])  # fmt: skip
+
+
 def _load_samples(t, out) -> LoadSamples:
-    """The fields :class:`LoadSamples` keeps of an outputs dictionary ``out`` at times ``t``."""
-    return LoadSamples(t=t, points_acc=out["points_acc"], points_vel=out["points_vel"],
-                       oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"])  # fmt: skip
+    """The :class:`LoadSamples` of an outputs dictionary ``out`` at times ``t``."""
+    return LoadSamples(t=t, **_load_fields(out))
 
 
 def load_samples(field, t, y) -> LoadSamples:
@@ -106,11 +114,17 @@ def estimated_loads(response) -> tuple[LoadSamples, LoadSamples]:
     n = n_coords(field.model)
     fourth, second = _rate_derivatives(y[:, n : 2 * n], t[1] - t[0])  # the peak grid is uniform
 
-    def loads(dv):
-        qdd = accelerations_from_rates(dv, field.model)
-        return _load_samples(t, jax.vmap(field.loads_given_accelerations)(t, y, qdd))
+    # both estimates of a sample from one evaluation of its kinematics and joint moments, in a
+    # loop over blocks of samples: as plain array operations, XLA:CPU fused the whole load
+    # computation into each of the ~20 series of the candidates and evaluated it again in each
+    # (a loop's results are kept in memory; benchmarks/results/peak_windows.md)
+    qdd = accelerations_from_rates(jnp.stack([fourth, second], axis=1), field.model)
 
-    return loads(fourth), loads(second)
+    def at(args):  # one sample: leaves (2, ...)
+        return _load_fields(field.loads_given_accelerations(*args))
+
+    both = jax.lax.map(at, (t, y, qdd), batch_size=_BLOCK)  # leaves (n_f, 2, ...)
+    return tuple(LoadSamples(t=t, **{k: v[:, i] for k, v in both.items()}) for i in (0, 1))
 
 
 def _local_maxima(x, k: int) -> list:

@@ -9,6 +9,7 @@ point motions relative to T1, occipital-condyle loads, joint angles and moments,
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from neckjax.model import muscles as muscle_model
@@ -61,9 +62,15 @@ def loads_given_accelerations(field, t, y, qdd_rel):
     ``Theta``), with the generalized accelerations relative to T1 ``qdd_rel`` (n_coords,)
     [rad/s², m/s²] given instead of solved: no mass matrix. With ``qdd_rel`` of
     :meth:`~neckjax.model.dynamics.HeadNeck.dynamics` it equals :func:`outputs`; :mod:`neckjax.metrics.peak_windows` passes
-    differences of the dense solution's rates, an estimate of the loads."""
+    differences of the dense solution's rates, an estimate of the loads.
+
+    ``qdd_rel`` of shape (m, n_coords): m sets of accelerations at the one state, every output
+    with a leading axis m; the kinematics and joint moments are evaluated once for all of them."""
     st, k = field.kinematics(t, y)
-    return _point_loads(field, st, k, qdd_rel.at[:N_LINKS].add(k["ddbeta"]))
+    qdd_lab = qdd_rel.at[..., :N_LINKS].add(k["ddbeta"])
+    if qdd_lab.ndim == 1:
+        return _point_loads(field, st, k, qdd_lab)
+    return jax.vmap(lambda q: _point_loads(field, st, k, q))(qdd_lab)
 
 
 def _point_loads(field, st, k, qdd):
