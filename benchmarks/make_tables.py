@@ -269,6 +269,15 @@ def peak_windows() -> str:
             + render(b.header, b.rows, ["l", "r", "r"]) + "\n" + source_line("peak_windows.md"))
 
 
+def chunk_profile() -> str:
+    """A population chunk's program cut after each stage, and its kernels (chunk_profile.md)."""
+    a = table("chunk_profile.md", heading="Stages", columns=("program",))
+    b = table("chunk_profile.md", heading="Kernels", columns=("kernel",))
+    return (render(a.header, a.rows, ["l"] + ["r"] * (len(a.header) - 1)) + "\n"
+            + render(b.header, b.rows, ["l", "r", "r", "r", "l"]) + "\n"
+            + source_line("chunk_profile.md"))
+
+
 def population_tolerance() -> str:
     """Criteria error against an rtol 1e-9 reference, Rodas5P, 8 members."""
     t = table("population.md", heading="The same with Rodas5P (the solver work", columns=("rtol",))
@@ -351,6 +360,7 @@ GENERATORS: dict[str, Callable[[], str]] = {
     "compile-options": compile_options,
     "loop-kernels": loop_kernels,
     "peak-windows": peak_windows,
+    "chunk-profile": chunk_profile,
 }
 
 
