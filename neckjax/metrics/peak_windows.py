@@ -117,7 +117,7 @@ def estimated_loads(response) -> tuple[LoadSamples, LoadSamples]:
     # both estimates of a sample from one evaluation of its kinematics and joint moments, in a
     # loop over blocks of samples: as plain array operations, XLA:CPU fused the whole load
     # computation into each of the ~20 series of the candidates and evaluated it again in each
-    # (a loop's results are kept in memory; benchmarks/results/peak_windows.md)
+    # (a loop's results are kept in memory; benchmarks/results/chunk_profile.md)
     qdd = accelerations_from_rates(jnp.stack([fourth, second], axis=1), field.model)
 
     def at(args):  # one sample: leaves (2, ...)
