@@ -269,6 +269,11 @@ def test_throw_false_reports_failure():
     r = nj.simulate(nj.sagittal(), case.pulse, t_end=0.2, max_steps=16, throw=False)
     assert not bool(r.ok)
     assert "max" in r.message.lower()
+    # the code is diffrax's: Response.result is its RESULTS item, and 0 (the code ok compares
+    # against without importing diffrax) is diffrax's "successful"
+    assert r.result == diffrax.RESULTS.max_steps_reached
+    assert int(r.result_code) == int(diffrax.RESULTS.max_steps_reached._value)
+    assert diffrax.RESULTS.successful._value == 0
     with pytest.raises(Exception, match="maximum number of solver steps"):
         nj.simulate(nj.sagittal(), case.pulse, t_end=0.2, max_steps=16)
 

@@ -136,11 +136,41 @@ def _install_sigint() -> None:
             signal.signal(signal.SIGALRM, _on_sigint)
 
 
+def _exit_at_once(status: int) -> None:
+    """End the program now: the exit handlers run (``atexit``), the standard streams are flushed,
+    and the interpreter's own teardown is skipped (``os._exit``). Tearing down JAX's modules and
+    its CPU client took ~0.3 s of a 3 s ``neckjax simulate`` (2-core VM, 2026-12-25); every file
+    the commands write is closed (and renamed into place) before they return. Not done while
+    another non-daemon thread runs (it is joined as usual)."""
+    import atexit
+    import os
+    import threading
+
+    main_thread = threading.main_thread()
+    if any(t is not main_thread and not t.daemon for t in threading.enumerate()):
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (``neckjax ... | head``): nothing to save
+            pass
+    os._exit(status)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``neckjax ARGV``; returns the exit status. Called with no ``argv`` (as the program),
     Ctrl-C is never lost in a garbage-collector callback (:func:`_on_sigint`) and ends the command
-    with its one line on stderr and status 130; a second Ctrl-C while exiting quits at once."""
+    with its one line on stderr and status 130; a second Ctrl-C while exiting quits at once; the
+    program then ends without the interpreter's teardown (:func:`_exit_at_once`)."""
     program = argv is None
+    status = _main(argv, program)
+    if program and isinstance(status, int):
+        _exit_at_once(status)
+    return status
+
+
+def _main(argv: list[str] | None, program: bool) -> int:
     if program:
         _install_sigint()
     argv = list(sys.argv[1:] if argv is None else argv)

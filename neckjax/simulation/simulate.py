@@ -22,7 +22,6 @@ import copy
 import math
 from typing import NamedTuple
 
-import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -35,12 +34,21 @@ from neckjax.model.dynamics import HeadNeck, initial_state, n_coords
 from neckjax.model.params import NeckParams
 from neckjax.simulation.config import PEAK_DT, RunConfig
 from neckjax.simulation.pulse import Pulse
-from neckjax.solvers.choice import (
-    DEFAULT_SOLVER, Rodas, check_solver_name, make_controller, make_solver,
-)  # fmt: skip
-from neckjax.solvers.stored_steps import diffeqsolve_on_forward_grid
+from neckjax.solvers.choice import DEFAULT_SOLVER, check_solver_name, make_controller, make_solver
+
+# diffrax (and the Rodas solvers built on it) is imported where a solve is traced: a process that
+# loads the compiled solve from disk (neckjax.core.executables) never needs its ~0.4 s import
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
+
+#: diffrax.RESULTS.successful's code (tests/test_simulate.py checks it against diffrax)
+_SUCCESSFUL = 0
+
+
+def _code(result):
+    """The integer code of a diffrax ``RESULTS`` item (or a code already)."""
+    return getattr(result, "_value", result)
+
 
 #: most samples of the peak grid (2**17 + 1: 2.6 s at PEAK_DT; longer runs get a coarser grid)
 PEAK_MAX_SAMPLES = 2**17 + 1
@@ -89,7 +97,7 @@ class Response(eqx.Module):
     potential: jax.Array  # [J]
     dissipated: jax.Array  # [J]
     work_in: jax.Array  # [J]
-    result: diffrax.RESULTS
+    result_code: jax.Array  # int: diffrax.RESULTS code, 0 = successful (``result``, ``ok``)
     num_steps: jax.Array
     num_accepted_steps: jax.Array
     num_rejected_steps: jax.Array
@@ -114,21 +122,31 @@ class Response(eqx.Module):
         # one compiled program, kept like the solver's (neckjax.core.executables): evaluated op by
         # op it cost a second simulate process ~4 s of dispatch and small compilations
         program = _fine_responses if self.fine_t.ndim > 1 else _fine_response
-        return executables.call(program, field, self.fine_t, self.fine_y, self.result, stats)
+        return executables.call(program, field, self.fine_t, self.fine_y, self.result_code, stats)
+
+    @property
+    def result(self):
+        """The solve's outcome as diffrax's ``RESULTS`` item (from :attr:`result_code`)."""
+        import diffrax
+
+        return eqx.tree_at(lambda r: r._value, diffrax.RESULTS.successful, self.result_code)
 
     @property
     def ok(self):
         """True where the solve succeeded (an array under vmap)."""
-        value = self.result._value
-        if isinstance(value, (np.ndarray, jax.Array)) and not isinstance(value, jax.core.Tracer):
-            # on the host: NumPy (equinox's comparison would compile a program for it)
-            return np.asarray(value) == diffrax.RESULTS.successful._value
-        return self.result == diffrax.RESULTS.successful
+        code = self.result_code
+        if isinstance(code, (np.ndarray, jax.Array)) and not isinstance(code, jax.core.Tracer):
+            return np.asarray(code) == _SUCCESSFUL  # on the host: NumPy, no compiled program
+        return code == _SUCCESSFUL
 
     @property
     def message(self) -> str:
         """The diffrax result as text (for a single, un-batched response)."""
-        return str(diffrax.RESULTS[self.result]) if not self.ok else "successful"
+        if self.ok:
+            return "successful"
+        import diffrax
+
+        return str(diffrax.RESULTS[self.result])
 
 
 def default_solver(rtol: float = 1e-6, atol: float = 1e-8, model: str = "1dof"):
@@ -150,7 +168,7 @@ def default_controller(rtol: float, atol: float, kinks=None, solver: str | None 
 class _Solution(NamedTuple):
     ts: jax.Array
     ys: jax.Array
-    result: diffrax.RESULTS
+    result: object  # diffrax.RESULTS
     stats: dict
 
 
@@ -168,7 +186,7 @@ def _response(field, ts, ys, result, stats, *, fine_t=None, fine_y=None, dense=F
         extension=out["extension"], points=out["points"], points_vel=out["points_vel"],
         points_acc=out["points_acc"], oc_fx=out["oc_fx"], oc_fz=out["oc_fz"], oc_my=out["oc_my"],
         kinetic=out["kinetic"], potential=out["potential"], dissipated=out["dissipated"],
-        work_in=out["work_in"], result=result, num_steps=stats["num_steps"],
+        work_in=out["work_in"], result_code=_code(result), num_steps=stats["num_steps"],
         num_accepted_steps=stats["num_accepted_steps"],
         num_rejected_steps=stats["num_rejected_steps"],
         fine_t=fine_t, fine_y=fine_y, field=None if fine_t is None else field, dense_grid=dense,
@@ -190,7 +208,16 @@ def _solve(
     model, law, limits, gravity, solver, solver_name, stepsize_controller, adjoint, max_steps,
     throw, muscles="none", n_fine=0,
 ):  # fmt: skip
+    import diffrax
+
+    from neckjax.solvers.rosenbrock import Rodas
+    from neckjax.solvers.stored_steps import diffeqsolve_on_forward_grid
+
     _TRACES["simulate"] += 1
+    if solver is None:  # a named solver, built while tracing (simulate: no diffrax in the key)
+        solver = make_solver(solver_name, n_coords(model))
+    if adjoint is None:
+        adjoint = diffrax.RecursiveCheckpointAdjoint()
     field = HeadNeck(params, pulse, model=model, law=law, limits=limits, gravity=gravity,
                      muscles=muscles)
     if stepsize_controller is None:
@@ -331,14 +358,12 @@ def simulate(
     # a solve of its own (concrete inputs) is compiled as one loop kernel where that is on and pays
     # (neckjax.core.loop_kernels); a traced one follows its caller's program
     with contextlib.nullcontext() if traced else loop_kernels.kernel_trace(model):
-        if isinstance(solver, str):
-            solver_name = check_solver_name(solver)
-            solver = make_solver(solver_name, n_coords(model))
+        if isinstance(solver, str):  # built by _solve while tracing: the key holds its name
+            solver_name, solver = check_solver_name(solver), None
         else:  # an instance: the controller tuned for its family
             from neckjax.solvers.choice import Rodas
 
             solver_name = "rodas5p" if isinstance(solver, Rodas) else None
-        adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
         in_graph_throw = bool(throw) and traced
         with contextlib.nullcontext() if in_graph_throw else lenient_errors():
             # compiled once per signature; with concrete inputs the executable is kept on disk and

@@ -19,17 +19,20 @@ A diffrax solver instance may be passed instead of a name; it then gets the PID 
 
 from __future__ import annotations
 
-import diffrax
-
 from neckjax.core import loop_kernels
-from neckjax.solvers.rosenbrock import Rodas4, Rodas5P
-
-# ``Rodas``: the base class of the Rodas (Rosenbrock) solvers; an instance of this family gets the
-# Rodas step-size controller
-from neckjax.solvers.rosenbrock import Rodas
 
 SOLVERS = ("rodas5p", "rodas5p-batch", "rodas4", "kvaerno5", "kvaerno5-diffrax")
 DEFAULT_SOLVER = "rodas5p"
+
+
+def __getattr__(name: str):
+    # ``Rodas``: the base class of the Rodas (Rosenbrock) solvers; an instance of this family gets
+    # the Rodas step-size controller. Imported on first use, with diffrax (neckjax.solvers)
+    if name == "Rodas":
+        from neckjax.solvers.rosenbrock import Rodas
+
+        return Rodas
+    raise AttributeError(f"module 'neckjax.solvers.choice' has no attribute {name!r}")
 
 
 def check_solver_name(name: str) -> str:
@@ -40,6 +43,10 @@ def check_solver_name(name: str) -> str:
 
 def make_solver(name: str, n_coords: int):
     """The diffrax solver for ``name``; ``n_coords`` is the number of generalized coordinates."""
+    import diffrax
+
+    from neckjax.solvers.rosenbrock import Rodas4, Rodas5P
+
     check_solver_name(name)
     # in-graph elimination instead of LAPACK where the step loop is one kernel (core.loop_kernels)
     ls = "unrolled" if loop_kernels.in_graph() else "lapack"
@@ -58,6 +65,8 @@ def make_solver(name: str, n_coords: int):
 
 def make_controller(name: str | None, rtol: float, atol: float, kinks=None):
     """PID step-size control for ``name`` (``None``: a user-supplied solver), stepping onto ``kinks``."""
+    import diffrax
+
     if name in ("rodas5p", "rodas5p-batch", "rodas4"):
         # no Newton failures to guard against: larger growth, a little less proportional action
         ctrl = diffrax.PIDController(rtol=rtol, atol=atol, pcoeff=0.2, icoeff=0.5, factormax=10.0)

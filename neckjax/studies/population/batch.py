@@ -97,7 +97,7 @@ def member_criteria(params, pulses, *, run: RunConfig, t_end, n_save, temperatur
         out["head_rot_t1_max"] = injury.peak_max(fine.head_rot_t1, refine=refine)
         out["head_rot_t1_min"] = -injury.peak_max(-fine.head_rot_t1, refine=refine)
         out["head_x_t1_min"] = -injury.peak_max(-fine.head_x_t1, refine=refine)
-        out["result"] = jnp.asarray(r.result._value, dtype=jnp.int32)
+        out["result"] = jnp.asarray(r.result_code, dtype=jnp.int32)
         out["num_steps"] = r.num_steps
         return out
 
