@@ -234,24 +234,30 @@ def test_end_to_end_gradients_match_central_differences():
     names = ("t0", "alpha", "R_top", "L", "sigma_foam", "n")
     base = _design(sigma_foam=0.2e6, rho_foam=50.0)
 
-    def crit(x):
+    def crit(x, options=o):
         d = base
         for i, nm in enumerate(names[:-1]):
             d = eqx.tree_at(lambda q, nm=nm: getattr(q, nm), d, x[i])
-        e = evaluate(d, x[-1], CASE.pulse, p, MASS, options=o)
+        e = evaluate(d, x[-1], CASE.pulse, p, MASS, options=options)
         return jnp.stack([e.criteria[c] for c in CRITERIA])
 
     x0 = jnp.asarray([0.9e-3, math.radians(2.0), 20e-3, 140e-3, 0.2e6, 1.0])
     J = np.asarray(eqx.filter_jit(jax.jacrev(crit))(x0))
+    # forward mode (the optimiser's): the neck solve's tangents through diffrax's ForwardMode
+    o_fwd = ChainOptions(rtol=1e-8, atol=1e-10, t_end=0.12, n_save=241, nic_window=(0.0, 0.12),
+                         derivatives="forward")
+    J_fwd = np.asarray(eqx.filter_jit(jax.jacfwd(lambda x: crit(x, o_fwd)))(x0))
     f = eqx.filter_jit(crit)
     for i in range(len(names)):
         h = 1e-4 * float(x0[i])
         fd = (np.asarray(f(x0.at[i].add(h))) - np.asarray(f(x0.at[i].add(-h)))) / (2 * h)
         scale = np.abs(J).max(axis=1) * float(x0[i])  # criterion change per relative change, max over vars
-        np.testing.assert_allclose(J[:, i] * float(x0[i]), fd * float(x0[i]), rtol=2e-2,
-                                   atol=2e-3 * scale.max(), err_msg=names[i])  # fmt: skip
+        for mode, jac in (("reverse", J), ("forward", J_fwd)):
+            np.testing.assert_allclose(jac[:, i] * float(x0[i]), fd * float(x0[i]), rtol=2e-2,
+                                       atol=2e-3 * scale.max(), err_msg=f"{names[i]}, {mode} mode")
     # L enters only through the stroke and the mass (inactive here): no spurious dependence
     assert np.all(np.abs(J[:, 3]) * 0.14 < 1e-6 * np.abs(J[:, 0] * 0.9e-3))
+    assert np.all(np.abs(J_fwd[:, 3]) * 0.14 < 1e-6 * np.abs(J_fwd[:, 0] * 0.9e-3))
 
 
 @pytest.mark.slow

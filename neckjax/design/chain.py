@@ -29,6 +29,8 @@ __all__ = ["ChainOptions", "Evaluation", "evaluate", "evaluate_rigid", "neck_cri
 #: criteria reported by :func:`evaluate` (NIC [m²/s²], Nij [-], Nkm [-])
 CRITERIA = ("NIC", "Nij", "Nkm")
 _RUN = FORMAT_DEFAULTS["design"]  #: the neck's run configuration unless told otherwise
+#: ChainOptions.derivatives: reverse mode (the default) or forward mode through the neck solve
+DERIVATIVES = ("reverse", "forward")
 
 
 class ChainOptions(eqx.Module):
@@ -47,6 +49,11 @@ class ChainOptions(eqx.Module):
         nic_window: NIC window [s] (Boström: the first 150 ms).
         temperature: ``None`` = exact maxima over time; ``T > 0``: smooth log-sum-exp maxima
             (``neckjax.metrics.injury.smooth_max``), an upper bound within ``T log n``.
+        derivatives: how the neck solve is differentiated: ``"reverse"`` (``jax.grad`` /
+            ``jacrev``; the discrete adjoint on the forward pass's stored steps,
+            :mod:`neckjax.solvers.stored_steps`) or ``"forward"`` (``jax.jvp`` / ``jacfwd``;
+            diffrax's ``ForwardMode``). The optimiser uses ``"forward"``
+            (:func:`neckjax.design.optimize.terms_and_gradient`).
     """
 
     force_model: str = eqx.field(static=True)
@@ -57,14 +64,19 @@ class ChainOptions(eqx.Module):
     nic_window: tuple[float, float] = eqx.field(static=True)
     temperature: float | None = eqx.field(static=True)
     run: RunConfig = eqx.field(static=True)
+    derivatives: str = eqx.field(static=True)
 
     def __init__(self, *, force_model: str = "mean", n_cells: int = 160,
                  opts: CrushOptions = ABSORBER_OPTIONS, t_end: float = 0.15, n_save: int = 301,
                  nic_window: tuple[float, float] = (0.0, 0.150), temperature: float | None = None,
-                 run: RunConfig | None = None, **run_fields):
+                 run: RunConfig | None = None, derivatives: str = "reverse", **run_fields):
         self.force_model, self.n_cells, self.opts = force_model, n_cells, opts
         self.t_end, self.n_save, self.nic_window = t_end, n_save, tuple(nic_window)
         self.temperature = temperature
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"ChainOptions.derivatives must be one of {DERIVATIVES}, got "
+                             f"{derivatives!r}")
+        self.derivatives = derivatives
         # one place for the run options: a RunConfig (validated), its keywords replacing fields
         self.run = (_RUN if run is None else run).replace(**run_fields)
 
@@ -85,7 +97,13 @@ class Evaluation(NamedTuple):
 def neck_criteria(params: NeckParams, vehicle: Pulse, seat: SeatResponse, o: ChainOptions):
     """Neck response to the seat acceleration (the T1 pulse) and its NIC, Nij, Nkm maxima."""
     pulse = seat_pulse(vehicle, seat.a_seat)
-    resp = simulate(params, pulse, config=o.run, t_end=o.t_end, n_save=o.n_save, throw=False)
+    adjoint = None  # simulate's default: reverse mode on the stored steps
+    if o.derivatives == "forward":
+        import diffrax
+
+        adjoint = diffrax.ForwardMode()
+    resp = simulate(params, pulse, config=o.run, t_end=o.t_end, n_save=o.n_save, throw=False,
+                    adjoint=adjoint)
     t = o.temperature
     crit = {
         "NIC": injury.nic(resp, window=o.nic_window, temperature=t),

@@ -35,13 +35,14 @@ import numpy as np
 import optax
 from scipy.stats import qmc
 
-from neckjax.design.chain import CRITERIA, ChainOptions, evaluate, evaluate_rigid
+from neckjax.design.chain import CRITERIA, ChainOptions, Evaluation, evaluate, evaluate_rigid
 from neckjax.frustum.design import with_foam_strength
 from neckjax.frustum.params import FrustumDesign
 from neckjax.model.params import NeckParams
 from neckjax.simulation.pulse import Pulse
 
-__all__ = ["DESIGN_VARIABLES", "DesignSpace", "DesignProblem", "OptimisationResult", "optimise"]
+__all__ = ["DESIGN_VARIABLES", "DesignSpace", "DesignProblem", "OptimisationResult", "optimise",
+           "value_and_gradient"]
 
 #: design variables: engineering unit and its factor to SI
 DESIGN_VARIABLES: dict[str, tuple[str, float]] = {
@@ -110,6 +111,7 @@ class Terms(NamedTuple):
     mass: jax.Array  # [kg]
     violation: jax.Array  # (3,) relative violations g (stroke, mass, bottoming)
     valid: jax.Array  # folds reach the stroke and the neck ODE succeeded
+    evaluation: Evaluation  # the design's histories (crush curve, seat, neck response)
 
 
 def terms(z: jax.Array, problem: DesignProblem) -> Terms:
@@ -126,7 +128,7 @@ def terms(z: jax.Array, problem: DesignProblem) -> Terms:
     )
     valid = e.curve.complete & e.response.ok
     pen = pr.penalty * jnp.sum(jnp.maximum(g, 0.0) ** 2) + jnp.where(valid, 0.0, 10.0)
-    return Terms(inj + pen, inj, e.criteria, u, e.mass, g, valid)
+    return Terms(inj + pen, inj, e.criteria, u, e.mass, g, valid, e)
 
 
 class OptimisationResult(NamedTuple):
@@ -143,13 +145,35 @@ class OptimisationResult(NamedTuple):
 
 
 def terms_and_gradient(z: jax.Array, problem: DesignProblem):
-    """``(terms(z), dJ/dz)``: the objective's parts and its gradient (reverse mode)."""
+    """``(terms(z), dJ/dz)``: the objective's parts and its gradient, in forward mode (one tangent
+    per design variable, at most five; ``ChainOptions.derivatives = "forward"`` whatever the
+    problem's options say). Measured on the shipped design (2-core VM, 2026-12-25): the program
+    compiled in 38 s against 54 s in reverse mode, and ran as fast."""
+    import dataclasses
+
+    if problem.options.derivatives != "forward":
+        problem = dataclasses.replace(
+            problem, options=dataclasses.replace(problem.options, derivatives="forward"))
+
     def objective(x):
         t = terms(x, problem)
         return t.objective, t
 
-    (_, t), g = jax.value_and_grad(objective, has_aux=True)(z)
+    g, t = jax.jacfwd(objective, has_aux=True)(z)
     return t, g
+
+
+def value_and_gradient(z: jax.Array, problem: DesignProblem):
+    """:func:`terms_and_gradient` as one compiled program, kept in the executable cache
+    (:mod:`neckjax.core.executables`), so a second run loads it. Traced with equinox's checks as
+    NaN: a raising check is a host callback (the implicit adjoint's linear solves), which no
+    executable file can hold; a failed check gives a NaN gradient, and :func:`optimise` stops the
+    local search of that start."""
+    from neckjax.core import executables
+    from neckjax.core.errors import lenient_errors
+
+    with lenient_errors():
+        return executables.call(terms_and_gradient, z, problem)
 
 
 def reference_criteria(vehicle, params, seat_mass, options: ChainOptions) -> dict[str, float]:
@@ -184,16 +208,7 @@ def optimise(
     t_wall = time.perf_counter()
     k = len(problem.space.names)
 
-    from neckjax.core import executables
-    from neckjax.core.errors import lenient_errors
-
-    def vg(z, pr):
-        # compiled once and kept in the executable cache, so a second run loads it. Traced with
-        # equinox's checks as NaN: a raising check is a host callback (the implicit adjoint's
-        # linear solves), which no executable file can hold; a failed check gives a NaN gradient,
-        # and the local search of that start stops (below)
-        with lenient_errors():
-            return executables.call(terms_and_gradient, z, pr)
+    vg = value_and_gradient
 
     hist: list[dict] = []
     best = {"z": None, "obj": np.inf, "terms": None, "g": None}

@@ -61,7 +61,9 @@ def run(args: argparse.Namespace) -> int:
     from neckjax.core.atomic import savefig, write_json, write_text
     from neckjax.design.chain import CRITERIA, evaluate, evaluate_rigid
     from neckjax.design.config import DEFAULT_CONFIG, load_config
-    from neckjax.design.optimize import DESIGN_VARIABLES, DesignProblem, optimise
+    from neckjax.design.optimize import (
+        DESIGN_VARIABLES, DesignProblem, optimise, value_and_gradient,
+    )  # fmt: skip
 
     if args.out is not None:
         from neckjax.core.atomic import check_out_dir
@@ -97,20 +99,6 @@ def run(args: argparse.Namespace) -> int:
                                 cfg.stroke_efficiency, cfg.k_bottom, o)  # fmt: skip
 
     n = jnp.asarray(float(cfg.n_absorbers))
-    t0 = time.perf_counter()
-    start = ev(cfg.start, n)
-    jax.block_until_ready(start)
-    eval_compile_s = time.perf_counter() - t0
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(ev(cfg.start, n))
-        times.append(time.perf_counter() - t0)
-    eval_s = float(np.median(times))
-    print("  start design: " + ", ".join(f"{c} = {float(start.criteria[c]):.4g}" for c in CRITERIA)
-          + f", u_max = {float(start.seat.u_max) * 1e3:.1f} mm; one evaluation {eval_s:.3f} s "
-          f"after compile ({eval_compile_s:.1f} s with compile)")  # fmt: skip
-
     space = cfg.space()
     problem = DesignProblem(
         space, cfg.vehicle, cfg.params, jnp.asarray(cfg.seat_mass), n,
@@ -119,6 +107,31 @@ def run(args: argparse.Namespace) -> int:
         jnp.asarray(cfg.penalty), o,
     )  # fmt: skip
     z0 = space.z_of(cfg.start)
+    # The optimiser's value-and-gradient program also returns each design's histories, so with
+    # the optimiser on the start design is evaluated by it (one program to compile instead of
+    # two) when its coordinates give back the configured design (a start on a bound is moved
+    # inside it: then the plain evaluation is used)
+    via_gradient = not args.no_optimise and _same_design(space.design(z0), cfg.start)
+    if via_gradient:
+        def start_evaluation():
+            return value_and_gradient(z0, problem)[0].evaluation
+    else:
+        def start_evaluation():
+            return ev(cfg.start, n)
+    t0 = time.perf_counter()
+    start = jax.block_until_ready(start_evaluation())
+    eval_compile_s = time.perf_counter() - t0
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        jax.block_until_ready(start_evaluation())
+        times.append(time.perf_counter() - t0)
+    eval_s = float(np.median(times))
+    what = "value and gradient" if via_gradient else "evaluation"
+    print("  start design: " + ", ".join(f"{c} = {float(start.criteria[c]):.4g}" for c in CRITERIA)
+          + f", u_max = {float(start.seat.u_max) * 1e3:.1f} mm; one {what} {eval_s:.3f} s "
+          f"after compile ({eval_compile_s:.1f} s with compile)")  # fmt: skip
+
     if args.no_optimise:
         res = None
         best_design, best = cfg.start, start
@@ -128,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
                        learning_rate=op["learning_rate"], seed=op["seed"], z_start=z0,
                        log=lambda s: print("  " + s))  # fmt: skip
         best_design = res.design
-        best = ev(best_design, n)
+        best = res.terms.evaluation  # the optimum's histories, from the same program
     # dJ/dx at the optimum (J = objective; = Σ w C/C_rigid where feasible), per design unit
     grads = res.gradient if res is not None else None
     total_s = time.perf_counter() - t_start
@@ -162,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
         rigid=dict(criteria=ref),
         timings=dict(
             evaluation_after_compile_s=eval_s, evaluation_with_compile_s=eval_compile_s,
+            evaluation_program="value and gradient" if via_gradient else "evaluation",
             optimisation_wall_s=None if res is None else res.wall_s,
             optimisation_first_value_and_grad_s=None if res is None else res.compile_s,
             command_wall_s=total_s, note="wall times on the machine that ran the command",
@@ -200,6 +214,18 @@ def run(args: argparse.Namespace) -> int:
         _plots(out, cfg, rigid, start, best, res, savefig)
     print(f"  wrote {out}")
     return 0
+
+
+def _same_design(a, b, rtol: float = 1e-12) -> bool:
+    """True when two ``FrustumDesign`` hold the same values to ``rtol`` (a round trip through the
+    optimiser's coordinates changes the last bits only)."""
+    import jax
+    import numpy as np
+
+    la, ta = jax.tree_util.tree_flatten(a)
+    lb, tb = jax.tree_util.tree_flatten(b)
+    return ta == tb and all(np.allclose(np.asarray(x), np.asarray(y), rtol=rtol, atol=0.0)
+                            for x, y in zip(la, lb))  # fmt: skip
 
 
 def _plots(out, cfg, rigid, start, best, res, savefig):
