@@ -330,6 +330,20 @@ def command_times() -> str:
             w = [float(r[iw]) for r in t.rows if r[ic] == c and r[it] == tr]
             cells.append(f"{statistics.median(w):.1f} ({len(w)})" if w else "–")
         rows.append((c, *cells))
+    # the start-up target as a ratio within each round: a second simulate process over
+    # the bare `import jax` of the same tree just before it (the machine drifts between rounds)
+    cells = []
+    for tr in trees:
+        last, ratios = None, []
+        for r in t.rows:
+            if r[it] != tr:
+                continue
+            if r[ic] == "python -c 'import jax'":
+                last = float(r[iw])
+            elif r[ic] == "simulate, second process" and last:
+                ratios.append(float(r[iw]) / last)
+        cells.append(f"{statistics.median(ratios):.2f}× ({len(ratios)})" if ratios else "–")
+    rows.append(("simulate, second process ÷ `import jax` of its round", *cells))
     header = ("command", *(f"{tr}: median wall [s] (runs)" for tr in trees))
     return render(header, rows, ["l"] + ["r"] * len(trees)) + "\n" + source_line("startup.md")
 
