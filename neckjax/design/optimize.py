@@ -141,7 +141,8 @@ class OptimisationResult(NamedTuple):
     starts: list  # the multistart points evaluated: values and objective
     gradient: dict  # dJ/dx at the optimum, per engineering unit of each variable
     wall_s: float  # optimisation wall time, compile included [s]
-    compile_s: float  # first value-and-gradient call (compile + one evaluation) [s]
+    compile_s: float  # the first value-and-gradient call [s] (its compile included, unless the
+    # program was compiled or loaded before, as neckjax design does for the start design)
 
 
 def terms_and_gradient(z: jax.Array, problem: DesignProblem):

@@ -41,7 +41,8 @@ from neckjax.solvers.choice import DEFAULT_SOLVER, check_solver_name, make_contr
 
 _TRACES = {"simulate": 0}  # incremented each time the solver is (re)traced; see tests
 
-#: diffrax.RESULTS.successful's code (tests/test_simulate.py checks it against diffrax)
+#: diffrax.RESULTS.successful's code (tests/test_dynamics.py::test_throw_false_reports_failure
+#: checks it against diffrax)
 _SUCCESSFUL = 0
 
 
