@@ -138,10 +138,11 @@ def _install_sigint() -> None:
 
 def _exit_at_once(status: int) -> None:
     """End the program now: the exit handlers run (``atexit``), the standard streams are flushed,
-    and the interpreter's own teardown is skipped (``os._exit``). Tearing down JAX's modules and
-    its CPU client took ~0.3 s of a 3 s ``neckjax simulate`` (2-core VM, 2026-12-25); every file
-    the commands write is closed (and renamed into place) before they return. Not done while
-    another non-daemon thread runs (it is joined as usual)."""
+    and the interpreter's own teardown is skipped (``os._exit``): tearing down JAX's modules and
+    its CPU client took about a tenth of a second ``neckjax simulate`` process (CHANGELOG.md,
+    2026-12-25). Every
+    file the commands write is closed (and renamed into place) before they return. Not done
+    while another non-daemon thread runs (it is joined as usual)."""
     import atexit
     import os
     import threading

@@ -148,8 +148,8 @@ class OptimisationResult(NamedTuple):
 def terms_and_gradient(z: jax.Array, problem: DesignProblem):
     """``(terms(z), dJ/dz)``: the objective's parts and its gradient, in forward mode (one tangent
     per design variable, at most five; ``ChainOptions.derivatives = "forward"`` whatever the
-    problem's options say). Measured on the shipped design (2-core VM, 2026-12-25): the program
-    compiled in 38 s against 54 s in reverse mode, and ran as fast."""
+    problem's options say): it compiles faster than the reverse-mode program and runs as fast
+    (measured on the shipped design, CHANGELOG.md 2026-12-25)."""
     import dataclasses
 
     if problem.options.derivatives != "forward":
