@@ -139,10 +139,9 @@ def _install_sigint() -> None:
 def _exit_at_once(status: int) -> None:
     """End the program now: the exit handlers run (``atexit``), the standard streams are flushed,
     and the interpreter's own teardown is skipped (``os._exit``): tearing down JAX's modules and
-    its CPU client took about a tenth of a second ``neckjax simulate`` process (CHANGELOG.md,
-    2026-12-25). Every
-    file the commands write is closed (and renamed into place) before they return. Not done
-    while another non-daemon thread runs (it is joined as usual)."""
+    its CPU client took about a tenth of the time of a second ``neckjax simulate`` process
+    (CHANGELOG.md, 2026-12-25). Every file the commands write is closed (and renamed into place)
+    before they return. Not done while another non-daemon thread runs (it is joined as usual)."""
     import atexit
     import os
     import threading
